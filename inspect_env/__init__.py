@@ -1,0 +1,3 @@
+"""inspect-env: a Gymnasium + MuJoCo UR5e with an eye-in-hand D405 for surface alignment."""
+
+__version__ = "0.1.0"

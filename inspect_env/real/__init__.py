@@ -1,0 +1,1 @@
+"""The real UR5e: ur_rtde arm backend, RealSense camera backend, safety supervisor, twin."""

@@ -1,0 +1,1 @@
+"""MJCF models and shipped policies (package data, installed as ``inspect_env.models``)."""

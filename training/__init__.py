@@ -1,0 +1,1 @@
+"""Residual RL, the evaluation harness, scenarios, plots and the human baseline data."""
