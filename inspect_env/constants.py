@@ -19,7 +19,10 @@ JOINT_NAMES: tuple[str, ...] = (
     "wrist_2",
     "wrist_3",
 )
+# Two actuators per joint model the UR joint servo: a position loop on the integrated setpoint
+# and a velocity loop with the commanded joint speed as feed-forward (both get ctrl = qd_cmd).
 ACTUATOR_NAMES: tuple[str, ...] = tuple(f"{j}_servo" for j in JOINT_NAMES)
+VELOCITY_ACTUATOR_NAMES: tuple[str, ...] = tuple(f"{j}_velocity" for j in JOINT_NAMES)
 SITE_BASE = "base"  # UR controller base frame = DH base frame; speedL twists and RTDE poses
 SITE_FLANGE = "flange"  # UR tool0
 SITE_CAMERA = "camera"  # D405 depth optical frame: x right, y down, z forward (OpenCV)

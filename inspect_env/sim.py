@@ -1,0 +1,74 @@
+"""The simulated arm: MuJoCo model + data + speedL servo, stepped at the 2 ms physics period.
+
+``ArmSim`` is what the environment and the controller twin share. Measured TCP quantities
+mirror RTDE's ``getActualTCPPose`` / ``getActualTCPSpeed``: the pose of the active TCP in the
+base frame as ``(x, y, z, rx, ry, rz)`` and its base-frame twist.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from inspect_env.frames import T_to_pose, invert_T
+from inspect_env.robot import RobotIndex, load_model, point_jacobian_base, set_joint_positions
+from inspect_env.servo import ServoConfig, SpeedLServo
+
+F = NDArray[np.float64]
+
+
+class ArmSim:
+    """A UR5e in MuJoCo driven through a speedL-like servo."""
+
+    def __init__(self, model: mujoco.MjModel | None = None, model_path: str | Path | None = None,
+                 servo_config: ServoConfig | None = None) -> None:
+        self.model = model if model is not None else load_model(model_path)
+        self.data = mujoco.MjData(self.model)
+        self.idx = RobotIndex.of(self.model)
+        self.servo = SpeedLServo(self.model, self.data, self.idx, servo_config)
+        self.sim_dt = float(self.model.opt.timestep)
+        self.reset_to(self.model.key_qpos[self.idx.home_key][self.idx.qpos_adr])
+
+    def reset_to(self, q: ArrayLike) -> None:
+        """Arm at rest at joint angles ``q`` [rad], servo cleared, time zero."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.servo.reset()
+        set_joint_positions(self.model, self.data, self.idx, np.asarray(q, dtype=float))
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance ``n_steps`` physics steps, the servo running every step."""
+        m, d, servo = self.model, self.data, self.servo
+        for _ in range(n_steps):
+            mujoco.mj_step1(m, d)
+            servo.update()
+            mujoco.mj_step2(m, d)
+        mujoco.mj_kinematics(m, d)  # leave poses consistent with qpos for readers
+
+    @property
+    def time_s(self) -> float:
+        return float(self.data.time)
+
+    def q(self) -> F:
+        return self.data.qpos[self.idx.qpos_adr].copy()
+
+    def qd(self) -> F:
+        return self.data.qvel[self.idx.dof_adr].copy()
+
+    def T_base_tcp(self) -> F:
+        """Pose of the active TCP in the base frame (4x4)."""
+        T_world_base = np.eye(4)
+        T_world_base[:3, :3] = self.data.site_xmat[self.idx.site_base].reshape(3, 3)
+        T_world_base[:3, 3] = self.data.site_xpos[self.idx.site_base]
+        return invert_T(T_world_base) @ self.servo.tcp_T_world()
+
+    def tcp_pose_base(self) -> F:
+        """RTDE-style actual TCP pose (x, y, z, rx, ry, rz) [m, rad] in the base frame."""
+        return T_to_pose(self.T_base_tcp())
+
+    def tcp_twist_base(self) -> F:
+        """RTDE-style actual TCP speed (v, w) [m/s, rad/s] in the base frame, from joint speeds."""
+        J = point_jacobian_base(self.model, self.data, self.idx, self.servo.tcp_T_world()[:3, 3])
+        return J @ self.qd()
