@@ -1,7 +1,7 @@
 """Gymnasium registration (string entry points, so importing this module is cheap).
 
-Called by Gymnasium's plugin loader through the ``gymnasium.envs`` entry point, and by
-``import inspect_env.env``. Truncation comes from Gymnasium's ``TimeLimit`` via
+Runs on ``import inspect_env``, so ``import inspect_env; gymnasium.make("InspectSurface-v0")``
+works. Truncation comes from Gymnasium's ``TimeLimit`` via
 ``max_episode_steps``.
 """
 

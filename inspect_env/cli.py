@@ -1,0 +1,49 @@
+"""``inspect-env``: the command line.
+
+Subcommands:
+  eval      evaluate a policy over the scenarios (the main job; ``training.evaluate``)
+  bench     benchmarks: ``controller``, ``perception``, ``env``
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _bench(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="inspect-env bench", description="Print benchmark figures.")
+    parser.add_argument("what", choices=["controller", "perception", "env"])
+    args, rest = parser.parse_known_args(argv)
+    if args.what == "controller":
+        from controllers.bench import main as run
+    elif args.what == "perception":
+        from inspect_env.bench_perception import main as run
+    else:
+        from inspect_env.bench_env import main as run
+    return int(run(rest) or 0)
+
+
+def _eval(argv: list[str]) -> int:
+    from training.evaluate import main as run
+
+    return int(run(argv) or 0)
+
+
+COMMANDS = {"eval": _eval, "bench": _bench}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0 if argv else 2
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"inspect-env: unknown command {command!r}; valid: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    return COMMANDS[command](rest)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""InspectSurfaceEnv: API conformance, determinism, reward, bad input, vectorised use."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import inspect_env.registration  # noqa: F401  (registers the ids)
+from controllers.policy import AdmittancePolicy
+from inspect_env.env import InspectSurfaceEnv
+from inspect_env.errors import ActionError, ConfigError
+from inspect_env.rewards import weighted_sum
+
+
+@pytest.fixture(scope="module")
+def lite():
+    env = InspectSurfaceEnv(preset="randomised", include_depth=False)
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", ["InspectSurface-v0", "InspectSurfaceLite-v0"])
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id):
+    from gymnasium.utils.env_checker import check_env as gym_check
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    env = gym.make(env_id)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        gym_check(env.unwrapped, skip_render_check=True)
+        sb3_check(env.unwrapped, warn=True)
+    env.close()
+
+
+def _rollout(env, seed, steps):
+    obs, info = env.reset(seed=seed)
+    out = [obs]
+    rewards, infos = [], [info["error_deg"]]
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        obs, r, term, trunc, info = env.step(rng.uniform(-0.2, 0.2, 6).astype(np.float32))
+        out.append(obs)
+        rewards.append(r)
+        infos.append(info["error_deg"])
+        if term:
+            break
+    return out, rewards, infos
+
+
+def test_same_seed_same_episode_and_different_seeds_differ(lite):
+    a = _rollout(lite, 7, 200)
+    b = _rollout(lite, 7, 200)
+    for oa, ob in zip(a[0], b[0], strict=True):
+        for k in oa:
+            np.testing.assert_array_equal(oa[k], ob[k])
+    np.testing.assert_array_equal(a[1], b[1])
+    np.testing.assert_array_equal(a[2], b[2])
+    c = _rollout(lite, 8, 5)
+    assert not np.array_equal(a[0][0]["tcp_pose_base"], c[0][0]["tcp_pose_base"])
+
+
+def test_reward_is_weighted_sum_of_logged_terms(lite):
+    obs, _ = lite.reset(seed=3)
+    for _ in range(20):
+        obs, r, term, _, info = lite.step(lite.action_space.sample())
+        assert np.isclose(r, weighted_sum(info["reward_terms"], lite.cfg.reward))
+        if term:
+            break
+
+
+def test_ground_truth_stays_out_of_the_observation(lite):
+    obs, info = lite.reset(seed=4)
+    assert "error_deg" in info and "n_true_cam" in info
+    assert set(obs) == set(lite.observation_space.spaces)
+    assert not any("true" in k for k in obs)
+
+
+@pytest.mark.parametrize("bad, match", [
+    (np.zeros(5, np.float32), "shape"), (np.array([np.nan] * 6), "NaN"),
+    (np.array([np.inf, 0, 0, 0, 0, 0]), "Inf"), (np.array(["x"] * 6), "numeric")])
+def test_bad_action_raises_and_takes_no_step(lite, bad, match):
+    lite.reset(seed=5)
+    t0 = lite.sim.time_s
+    with pytest.raises(ActionError, match=match):
+        lite.step(bad)
+    assert lite.sim.time_s == t0
+
+
+def test_unknown_option_and_preset_rejected_with_valid_choices():
+    with pytest.raises(ConfigError, match="valid options"):
+        InspectSurfaceEnv(preset="paper", include_depth=False, initial_eror_deg=(1, 2))
+    with pytest.raises(ConfigError, match="paper"):
+        InspectSurfaceEnv(preset="papr", include_depth=False)
+    with pytest.raises(ConfigError, match="ctrl_hz"):
+        InspectSurfaceEnv(include_depth=False, ctrl_hz=45)
+
+
+def test_control_clock_keeps_mean_period(lite):
+    lite.reset(seed=6)
+    for _ in range(30):
+        lite.step(np.zeros(6, np.float32))
+    assert np.isclose(lite.sim.time_s, 1.0, atol=lite.cfg.sim_dt_s)
+
+
+def test_camera_that_sees_no_surface_is_not_valid_and_nothing_crashes(lite):
+    obs, _ = lite.reset(seed=9)
+    # Turn the camera away from the surface: pitch up fast, then watch it terminate cleanly.
+    reason = ""
+    for _ in range(120):
+        obs, _, term, _, info = lite.step(np.array([0, 0, 0, 1.0, 0, 0], np.float32))
+        if term:
+            reason = info["termination_reason"]
+            break
+    assert reason in ("surface lost from view", "joint limit", "workspace exit", "collision")
+    assert obs["perception_valid"][0] in (0.0, 1.0)
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_admittance_policy_aligns_on_paper_preset(seed):
+    env = _paper_env()
+    policy = AdmittancePolicy(ctrl_dt_s=env.cfg.ctrl_dt_s)
+    obs, _ = env.reset(seed=seed)
+    errors = []
+    for _ in range(360):
+        obs, _, term, _, info = env.step(policy.act(obs))
+        errors.append(info["error_deg"])
+        assert not term
+    assert np.mean(errors[-10:]) < 1.0
+
+
+_PAPER = {}
+
+
+def _paper_env():
+    if "env" not in _PAPER:
+        _PAPER["env"] = InspectSurfaceEnv(preset="paper", include_depth=False)
+    return _PAPER["env"]
+
+
+def test_depth_render_modes():
+    env = InspectSurfaceEnv(preset="paper", include_depth=True, render_mode="depth_array")
+    obs, _ = env.reset(seed=0)
+    depth = env.render()
+    assert depth.dtype == np.float32 and depth.shape == (240, 424)
+    centre = depth[120, 212]
+    assert 0.25 < centre < 0.35  # the plane is 0.3 m along the (tilted) optical axis
+    assert obs["depth"].dtype == np.uint8 and obs["depth"].shape == (60, 106, 1)
+    env.close()
+    rgb_env = InspectSurfaceEnv(preset="paper", include_depth=False, render_mode="rgb_array")
+    rgb_env.reset(seed=0)
+    img = rgb_env.render()
+    assert img.shape == (480, 640, 3) and img.std() > 5
+    rgb_env.close()
