@@ -82,7 +82,6 @@ class InspectSurfaceEnv(gym.Env):
         self._raycaster = RoiRaycaster(self.model, self.intrinsics, self.perception_cfg)
         self._rgb: Any = None
         self.operator = Operator(self.cfg.operator)
-        self._last_depth: NDArray | None = None
         self._step_index = 0
 
     # --- episode -----------------------------------------------------------------------------
@@ -105,9 +104,8 @@ class InspectSurfaceEnv(gym.Env):
         self._step_index = 0
         self._lost_s = 0.0
         first = self._perceive()
-        self._estimates = deque([first] * (self.cfg.perception_latency_frames + 1),
-                                maxlen=self.cfg.perception_latency_frames + 1)
-        self._last_reported_depth = self._last_depth
+        n = self.cfg.perception_latency_frames + 1
+        self._frames: deque[tuple[NormalEstimate, NDArray | None]] = deque([first] * n, maxlen=n)
         info = self._truth()
         info["initial_error_deg"] = episode.initial_error_deg
         return self._observation(), info
@@ -161,7 +159,7 @@ class InspectSurfaceEnv(gym.Env):
         self.sim.servo.speed_l(rotate_twist(twist_cam, T_base_tcp[:3, :3]))
         self.sim.step(self._substeps())
         self._step_index += 1
-        self._estimates.append(self._perceive())
+        self._frames.append(self._perceive())
         self._prev_action = a.astype(float)
         obs = self._observation()
         info = self._truth()
@@ -190,7 +188,8 @@ class InspectSurfaceEnv(gym.Env):
         return int(round((k + 1) * dt) - round(k * dt))
 
     # --- perception and observation ----------------------------------------------------------
-    def _perceive(self) -> NormalEstimate:
+    def _perceive(self) -> tuple[NormalEstimate, NDArray | None]:
+        """Capture a frame now; returns its estimate and (image env) the noisy depth [m]."""
         if self.cfg.uses_raycast:
             depth, intr = self._raycaster.capture(self.data, self.sim.idx.site_camera), self._raycaster.intrinsics
             cfg = self._raycaster.perception_config
@@ -199,12 +198,10 @@ class InspectSurfaceEnv(gym.Env):
                 self._renderer = DepthRenderer(self.model, self.intrinsics)
             depth, intr, cfg = self._renderer.render(self.data), self.intrinsics, self.perception_cfg
         noisy = apply_depth_noise(depth, intr, self.episode.noise, self.np_random, self._noise_state)
-        self._last_depth = noisy
-        return estimate_normal(noisy, intr, cfg)
+        return estimate_normal(noisy, intr, cfg), (noisy if self.cfg.include_depth else None)
 
     def _observation(self) -> dict[str, NDArray]:
-        est = self._estimates[0]
-        depth = self._last_depth if self.cfg.include_depth else None
+        est, depth = self._frames[0]  # the frame delivered now: perception_latency_frames old
         return build_observation(self.obs_cfg, est, self.sim.tcp_pose_base(),
                                  self.sim.tcp_twist_base(), self._operator_cmd,
                                  self._prev_action, depth)
@@ -238,7 +235,7 @@ class InspectSurfaceEnv(gym.Env):
                 "surface_params": dict(self.episode.surface.params), "t_s": self.sim.time_s,
                 "camera_speed_mps": float(np.linalg.norm(tw[:3])),
                 "camera_angular_speed_radps": float(np.linalg.norm(tw[3:])),
-                "perception_valid": bool(self._estimates[0].valid) if hasattr(self, "_estimates") else False,
+                "perception_valid": bool(self._frames[0][0].valid),
                 "collision": self._contact_with_surface(), "T_base_cam_true": self._T_base_cam_true()}
 
     def _T_base_cam_true(self) -> NDArray:
@@ -262,7 +259,7 @@ class InspectSurfaceEnv(gym.Env):
     def _termination(self, info: dict[str, Any]) -> tuple[bool, str]:
         if info["collision"]:
             return True, "collision"
-        valid = self._estimates[-1].valid
+        valid = self._frames[-1][0].valid
         self._lost_s = 0.0 if valid else self._lost_s + self.cfg.ctrl_dt_s
         if self.cfg.terminate_on_lost_view and self._lost_s > self.cfg.lost_view_timeout_s:
             return True, "surface lost from view"

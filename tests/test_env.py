@@ -152,3 +152,39 @@ def test_depth_render_modes():
     img = rgb_env.render()
     assert img.shape == (480, 640, 3) and img.std() > 5
     rgb_env.close()
+
+
+def _make_image_env():
+    return InspectSurfaceEnv(preset="randomised", include_depth=True)
+
+
+@pytest.mark.slow
+def test_async_vector_env_and_subproc_vec_env_render_depth():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    vec = gym.vector.AsyncVectorEnv([_make_image_env, _make_image_env], context="spawn")
+    obs, _ = vec.reset(seed=0)
+    for _ in range(100):
+        obs, *_ = vec.step(vec.action_space.sample() * 0.1)
+    assert obs["depth"].shape == (2, 60, 106, 1) and obs["depth"].max() > 0
+    vec.close()
+    sb3 = SubprocVecEnv([_make_image_env, _make_image_env], start_method="spawn")
+    sb3.seed(0)
+    obs = sb3.reset()
+    for _ in range(100):
+        obs, *_ = sb3.step(np.stack([sb3.action_space.sample() * 0.1 for _ in range(2)]))
+    assert obs["depth"].shape == (2, 60, 106, 1) and obs["depth"].max() > 0
+    sb3.close()
+
+
+@pytest.mark.slow
+def test_ten_thousand_resets_keep_memory_flat(lite):
+    import resource
+
+    for seed in range(500):  # warm up caches and allocator pools
+        lite.reset(seed=seed)
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    for seed in range(500, 10_000):
+        lite.reset(seed=seed)
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
+    assert grown_mb < 5.0, grown_mb
