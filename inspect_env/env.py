@@ -42,6 +42,7 @@ from inspect_env.observation import ObservationConfig, build_observation, observ
 from inspect_env.operators import Operator
 from inspect_env.perception import NormalEstimate, PerceptionConfig, estimate_normal
 from inspect_env.raycast import RoiRaycaster
+from inspect_env.robot import point_jacobian_base
 from inspect_env.rewards import reward_terms, weighted_sum
 from inspect_env.scene import SceneIndex, apply_surface, build_model, place_surface
 from inspect_env.servo import ServoConfig
@@ -121,7 +122,7 @@ class InspectSurfaceEnv(gym.Env):
         idx = self.sim.idx
         q, ok = solve_ik(self.model, idx, idx.site_camera, ep.R_world_cam, ep.p_world_cam,
                          C.UR5E_HOME_Q)
-        if not ok:
+        if not ok or self._near_singular(q):
             return False
         self.sim.reset_to(q)
         place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
@@ -139,6 +140,14 @@ class InspectSurfaceEnv(gym.Env):
             context = getattr(renderer, "_mjr_context", None)
             if context is not None:
                 mujoco.mjr_uploadHField(self.model, context, self.scene.hfield_id)
+
+    def _near_singular(self, q: NDArray) -> bool:
+        """True if the start pose is already where the servo slows down (no room to move)."""
+        self.sim.reset_to(q)
+        J = point_jacobian_base(self.model, self.data, self.sim.idx,
+                                self.data.site_xpos[self.sim.idx.site_camera].copy())
+        s = np.linalg.svd(J, compute_uv=False)
+        return bool(s[0] / s[-1] > 0.5 * self.sim.servo.config.cond_slowdown)
 
     def _apply_mount_error(self, ep: Episode) -> None:
         """Perturb the true camera on its bracket; the servo's TCP stays nominal."""

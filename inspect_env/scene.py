@@ -62,7 +62,15 @@ def build_model(intrinsics: Intrinsics, model_path: str | Path | None = None) ->
     hgeom.hfieldname = HFIELD_NAME
     model = spec.compile()
     set_depth_clip(model)
+    for name in SURFACE_GEOMS.values():  # their pose is edited per episode: no frame shortcut
+        model.geom_sameframe[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)] = 0
     return model
+
+
+def _set_bounds(model: mujoco.MjModel, gid: int, center: list[float], half: list[float]) -> None:
+    """Refresh a geom's bounding box and sphere after a size change (used by rays, collisions)."""
+    model.geom_aabb[gid] = [*center, *half]
+    model.geom_rbound[gid] = float(np.linalg.norm(np.abs(center) + np.asarray(half)))
 
 
 @dataclass(frozen=True)
@@ -98,16 +106,22 @@ def apply_surface(model: mujoco.MjModel, scene: SceneIndex, surface: Surface) ->
         gid = scene.geoms["cyl_convex"]
         model.geom_size[gid, :2] = [r, 0.25]
         model.geom_pos[gid] = [0, 0, -r]
+        _set_bounds(model, gid, [0, 0, 0], [r, r, 0.25])
     elif surface.kind == "sphere":
         gid = scene.geoms["sphere"]
         model.geom_size[gid, 0] = r
         model.geom_pos[gid] = [0, 0, -r]
+        _set_bounds(model, gid, [0, 0, 0], [r, r, r])
     elif surface.kind in HFIELD_KINDS:
         z_min, z_range, data01 = hfield_grid(surface, HFIELD_N, HFIELD_HALF_EXTENT_M)
         hf = scene.hfield_id
         model.hfield_size[hf] = [HFIELD_HALF_EXTENT_M, HFIELD_HALF_EXTENT_M, z_range, 0.005]
         model.hfield_data[model.hfield_adr[hf]: model.hfield_adr[hf] + HFIELD_N * HFIELD_N] = data01
-        model.geom_pos[scene.geoms["hfield"]] = [0, 0, z_min]
+        gid = scene.geoms["hfield"]
+        model.geom_pos[gid] = [0, 0, z_min]
+        base = 0.005
+        _set_bounds(model, gid, [0, 0, (z_range - base) / 2],
+                    [HFIELD_HALF_EXTENT_M, HFIELD_HALF_EXTENT_M, (z_range + base) / 2])
         return True
     return False
 
