@@ -1,0 +1,139 @@
+"""Tests of training.metrics (design.md section 6), the scenarios and the shipped human data."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from inspect_env.env_config import make_config
+from inspect_env.errors import ConfigError
+from inspect_env.frames import rotvec_to_matrix
+from training import metrics as M
+from training.report import load_human_trials
+from training.scenarios import DEFAULT_SCENARIOS, SCENARIOS, get_scenario
+
+DT = 1.0 / 30.0
+
+
+def test_final_error_is_the_mean_of_the_last_ten_samples():
+    e = np.arange(100, dtype=float)
+    assert M.final_error_deg(e) == pytest.approx(np.mean(np.arange(90, 100)))
+    assert M.final_error_deg([2.0, 4.0]) == 3.0  # shorter than 10: all of it
+    assert math.isnan(M.final_error_deg([1.0] * 20 + [math.nan]))  # axis left the surface
+
+
+def test_convergence_time_is_the_last_entry_into_the_band():
+    t = DT * np.arange(10)
+    e = np.array([5, 3, 0.5, 2, 0.9, 0.8, 1.0, 0.2, 0.1, 0.0])  # dips in at 2, leaves at 3
+    assert M.convergence_time_s(t, e) == pytest.approx(t[4])
+    assert M.convergence_time_s(t, np.zeros(10)) == 0.0
+    assert M.convergence_time_s(t, np.r_[np.zeros(9), 1.5]) == math.inf  # never converged
+    e_nan = np.r_[np.zeros(5), math.nan, np.zeros(4)]  # NaN counts as outside the band
+    assert M.convergence_time_s(t, e_nan) == pytest.approx(t[6])
+    with pytest.raises(ConfigError, match="differ in length"):
+        M.convergence_time_s(t, e[:5])
+
+
+def test_error_vector_base_is_the_rotation_vector_onto_minus_n():
+    n = np.array([0.0, 0.0, 1.0])  # surface facing up; aligned camera looks down
+    for angle_deg, axis in ((10.0, [1, 0, 0]), (35.0, [0.6, 0.8, 0])):
+        R = rotvec_to_matrix(np.radians(angle_deg) * np.asarray(axis, float))
+        z = R @ np.array([0.0, 0.0, -1.0])
+        e = M.error_vector_base(z, n)[0]
+        assert np.degrees(np.linalg.norm(e)) == pytest.approx(angle_deg)
+        # Rotating z by e brings it onto -n, and e is perpendicular to the optical axis.
+        assert rotvec_to_matrix(e) @ z == pytest.approx(-n, abs=1e-12)
+        assert abs(e @ z) < 1e-12
+    assert np.all(M.error_vector_base([0, 0, -1], n) == 0.0)
+    assert np.all(np.isnan(M.error_vector_base([0, 0, -1], [np.nan] * 3)))
+
+
+def test_error_vector_base_ignores_camera_roll():
+    """Roll about the optical axis is the operator's freedom: z does not change, nor does e."""
+    n = np.array([0.1, -0.2, 1.0])
+    R = rotvec_to_matrix([0.3, 0.1, 0.0])
+    rolled = R @ rotvec_to_matrix([0.0, 0.0, 1.2])
+    assert M.error_vector_base(rolled[:, 2], n) == pytest.approx(M.error_vector_base(R[:, 2], n))
+
+
+def _decay_along(axis, angles_deg):
+    return np.radians(np.asarray(angles_deg))[:, None] * np.asarray(axis, float)[None, :]
+
+
+def test_overshoot_is_the_largest_excursion_past_zero_along_the_initial_axis():
+    axis = np.array([0.0, 1.0, 0.0])
+    assert M.overshoot_deg(_decay_along(axis, [15, 8, 3, 1, 0.1, 0.0])) == 0.0
+    assert M.overshoot_deg(_decay_along(axis, [15, 5, -2.0, -0.5, 0.0])) == pytest.approx(2.0)
+    # A perpendicular error (say from a curved surface) is not overshoot.
+    e = np.vstack([_decay_along(axis, [10, 0.0]), [[np.radians(3.0), 0.0, 0.0]]])
+    assert M.overshoot_deg(e) == pytest.approx(0.0, abs=1e-12)
+    assert M.overshoot_deg(np.zeros((5, 3))) == 0.0  # started aligned
+    e_nan = np.vstack([_decay_along(axis, [10, -1.0]), [[np.nan] * 3]])
+    assert M.overshoot_deg(e_nan) == pytest.approx(1.0)
+
+
+def test_peak_saturated_time_and_tracking_error():
+    assert M.peak([0.1, math.nan, 0.3]) == 0.3
+    assert math.isnan(M.peak([math.nan]))
+    assert M.saturated_time_s([True] * 12 + [False] * 5, DT) == pytest.approx(12 * DT)
+    t = DT * np.arange(8)
+    e = np.array([9.0, 4.0, 0.8, 1.5, 1.1, 0.9, math.nan, 0.7])
+    assert M.tracking_error_deg(t, e) == pytest.approx(np.mean([0.8, 1.5, 1.1, 0.9, 0.7]))
+    # never in the band: the second half
+    assert M.tracking_error_deg(t, np.full(8, 3.0)) == pytest.approx(3.0)
+
+
+@pytest.mark.parametrize(
+    ("terminated", "error", "speed", "ok"),
+    [
+        (False, 0.5, 0.1, True),
+        (True, 0.5, 0.05, False),
+        (False, 1.01, 0.05, False),
+        (False, math.nan, 0.05, False),
+        (False, 0.5, 0.104, True),
+        (False, 0.5, 0.106, False),
+    ],
+)
+def test_success_rule(terminated, error, speed, ok):
+    assert M.is_success(terminated, error, speed, v_max_mps=0.1) is ok
+
+
+def test_summary_of_the_human_trials_matches_the_paper():
+    human = load_human_trials()
+    assert human.tolist() == [10.5, 6.5, 6.2, 8.4, 7.5, 8.2, 10.0, 8.2, 6.0, 8.5]
+    s = M.summarise(human)
+    assert round(s.mean, 1) == 8.0 and round(s.sd, 1) == 1.5  # sample sd, as the paper
+    assert s.median == pytest.approx(8.2) and s.p90 == pytest.approx(10.05)
+    assert (s.n, s.n_missing) == (10, 0)
+
+
+def test_summary_counts_missing_values_and_handles_one_sample():
+    s = M.summarise([1.0, math.inf, 3.0, math.nan])
+    assert (s.mean, s.n, s.n_missing) == (2.0, 2, 2)
+    one = M.summarise([4.0])
+    assert one.mean == 4.0 and math.isnan(one.sd)
+    assert M.summarise([]).n == 0
+
+
+def test_summarise_episodes_success_rate():
+    eps = [{"success": True, "final_error_deg": 0.2}, {"success": False, "final_error_deg": 2.0}]
+    s = M.summarise_episodes(eps)
+    assert s["success_rate"] == 0.5 and s["n_success"] == 1
+    assert s["final_error_deg"]["mean"] == pytest.approx(1.1)
+    assert "rms_vs_1dof_deg" not in s
+
+
+def test_scenarios_match_the_paper_cases_and_build_valid_env_configs():
+    assert get_scenario("paper-15").controller.theta_max_deg == 90.0
+    assert get_scenario("paper-40").controller.theta_max_deg == 20.0
+    assert get_scenario("randomised").default_episodes == 50
+    assert set(DEFAULT_SCENARIOS) == {"paper-15", "paper-40", "human-30", "randomised"}
+    for sc in SCENARIOS.values():
+        kwargs = sc.env_kwargs("d405", include_depth=False)
+        cfg = make_config(kwargs.pop("preset"), **kwargs)
+        assert cfg.noise == "d405" and not cfg.include_depth
+    assert make_config("paper", initial_error_deg=(30.0, 30.0)).surface_kinds == ("plane",)
+    with pytest.raises(ConfigError, match="valid: paper-15"):
+        get_scenario("paper-16")

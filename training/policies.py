@@ -1,0 +1,236 @@
+"""Saved stable-baselines3 models as :class:`controllers.policy.Policy` objects.
+
+A trained run is two files side by side: ``<name>.zip`` (``model.save()``) and ``<name>.json``,
+the run config :mod:`training.train` writes (flags, versions, seed, and for a residual policy
+``"residual": true``, ``"residual_scale"`` and the full ``"residual_config"``, so the residual
+stack is rebuilt exactly). Without the JSON a model is treated as a plain (non-residual) policy.
+
+Loading refuses, with :class:`ModelError` saying what does not match: a missing file, a file that
+is not a stable-baselines3 zip, an unreadable run config, and a model whose observation or action
+space differs from the one the current env layout (:mod:`inspect_env.observation`) and the run
+config give (keys, shapes, bounds).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.admittance import AdmittanceConfig
+from controllers.policy import AdmittancePolicy, Policy
+from inspect_env.errors import InspectEnvError, ModelError
+from inspect_env.observation import ObservationConfig, observation_space
+from training.residual import (
+    ResidualConfig,
+    compose_action,
+    residual_observation,
+    residual_observation_space,
+)
+
+ALGORITHMS = ("SAC", "PPO")
+_ALGO_HINTS = (("clip_range", "PPO"), ("target_entropy", "SAC"))
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    """A checked model: the SB3 object, its algorithm name, file, run config, residual config
+    (None for a plain policy) and the env observation keys it needs."""
+
+    model: Any
+    algorithm: str
+    path: Path
+    run_config: dict[str, Any]
+    residual: ResidualConfig | None
+    needs_image: bool
+
+    def describe(self) -> dict[str, Any]:
+        r = self.residual
+        return {
+            "path": str(self.path),
+            "algorithm": self.algorithm,
+            "residual": r is not None,
+            "residual_scale": None if r is None else r.scale,
+        }
+
+
+def run_config_path(model_path: Path) -> Path:
+    """The run config beside ``model_path`` (``x.zip`` -> ``x.json``)."""
+    return Path(model_path).with_suffix(".json")
+
+
+def read_run_config(model_path: Path) -> dict[str, Any]:
+    """The run config of ``model_path`` ({} if there is none); ``ModelError`` if unreadable."""
+    path = run_config_path(model_path)
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"run config {path} is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ModelError(f"run config {path} must hold a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _zip_data(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ModelError(
+            f"policy file {path} not found (expected the .zip written by "
+            "inspect-env train / model.save())"
+        )
+    try:
+        with zipfile.ZipFile(path) as z:
+            return json.loads(z.read("data"))
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as exc:
+        raise ModelError(
+            f"policy file {path} is corrupt or not a stable-baselines3 model "
+            f"(a zip with a 'data' entry): {exc}"
+        ) from None
+
+
+def _residual_of(run_config: Mapping[str, Any], path: Path) -> ResidualConfig | None:
+    if not run_config.get("residual", False):
+        return None
+    try:
+        return ResidualConfig.from_dict(run_config.get("residual_config", {}))
+    except (InspectEnvError, TypeError) as exc:
+        raise ModelError(f"{run_config_path(path)}: bad residual_config: {exc}") from None
+
+
+def expected_spaces(
+    residual: ResidualConfig | None, model_keys: list[str]
+) -> tuple[gym.spaces.Dict, gym.spaces.Box]:
+    """The observation and action spaces the current env layout gives such a model."""
+    env_space = observation_space(ObservationConfig(include_depth="depth" in model_keys))
+    if residual is None:
+        keys = [k for k in model_keys if k in env_space.spaces] or list(env_space.spaces)
+        obs = gym.spaces.Dict({k: env_space.spaces[k] for k in keys})
+        return obs, gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+    b = residual.bound
+    return (
+        residual_observation_space(env_space, residual),
+        gym.spaces.Box(-b, b, (6,), np.float32),
+    )
+
+
+def _box_mismatch(name: str, got: Any, want: gym.spaces.Box) -> str | None:
+    if not isinstance(got, gym.spaces.Box):
+        return f"{name}: model has {got}, env gives {want}"
+    if got.shape != want.shape:
+        return f"{name}: model shape {got.shape}, env shape {want.shape}"
+    if not (np.allclose(got.low, want.low) and np.allclose(got.high, want.high)):
+        return (
+            f"{name}: model bounds [{got.low.min()}, {got.high.max()}], "
+            f"env bounds [{want.low.min()}, {want.high.max()}]"
+        )
+    return None
+
+
+def space_mismatches(model: Any, obs: gym.spaces.Dict, act: gym.spaces.Box) -> list[str]:
+    """Human-readable differences between a model's spaces and the expected ones ([] if none)."""
+    got = model.observation_space
+    if not isinstance(got, gym.spaces.Dict):
+        keys = list(obs.spaces)
+        return [f"observation: model takes {got}, the env gives a Dict with keys {keys}"]
+    problems = []
+    if extra := sorted(set(got.spaces) - set(obs.spaces)):
+        problems.append(f"observation keys {extra} are in the model but not in the env layout")
+    if missing := sorted(set(obs.spaces) - set(got.spaces)):
+        problems.append(f"observation keys {missing} are in the env layout but not in the model")
+    for key in sorted(set(got.spaces) & set(obs.spaces)):
+        if msg := _box_mismatch(f"observation[{key!r}]", got.spaces[key], obs.spaces[key]):
+            problems.append(msg)
+    if msg := _box_mismatch("action", model.action_space, act):
+        problems.append(msg)
+    return problems
+
+
+def _sb3_load(path: Path, algorithm: str | None, data: dict[str, Any]) -> tuple[Any, str]:
+    import stable_baselines3 as sb3
+
+    if algorithm is not None and algorithm not in ALGORITHMS:
+        raise ModelError(f"{path}: algorithm {algorithm!r} unsupported; valid: {ALGORITHMS}")
+    hints = [algo for key, algo in _ALGO_HINTS if key in data]
+    errors = []
+    for name in dict.fromkeys([algorithm] if algorithm else hints + list(ALGORITHMS)):
+        try:
+            return getattr(sb3, name).load(str(path), device="cpu"), name
+        except Exception as exc:  # noqa: BLE001 - any failure means "not loadable as this"
+            errors.append(f"{name}: {type(exc).__name__}: {exc}"[:200])
+    raise ModelError(f"policy file {path} could not be loaded: {'; '.join(errors)}")
+
+
+def load_model(path: str | Path) -> LoadedModel:
+    """Load and check a saved model (module docstring); ``ModelError`` on any mismatch."""
+    path = Path(path)
+    data = _zip_data(path)
+    run_config = read_run_config(path)
+    residual = _residual_of(run_config, path)
+    model, algorithm = _sb3_load(path, run_config.get("algorithm"), data)
+    keys = list(getattr(model.observation_space, "spaces", {}))
+    obs, act = expected_spaces(residual, keys)
+    if problems := space_mismatches(model, obs, act):
+        kind = "residual" if residual else "plain"
+        raise ModelError(
+            f"policy file {path} does not match the current env layout "
+            f"({kind} policy): " + "; ".join(problems)
+        )
+    return LoadedModel(model, algorithm, path, run_config, residual, "depth" in keys)
+
+
+class ModelPolicy:
+    """A :class:`LoadedModel` as a ``Policy`` on the env's observation (deterministic).
+
+    Residual: ``compose_action(a_base, model(obs, a_base), residual)`` with ``a_base`` from an
+    :class:`AdmittancePolicy` of ``controller`` at ``ctrl_dt_s``; plain: the model's action.
+    """
+
+    def __init__(
+        self,
+        loaded: LoadedModel,
+        controller: AdmittanceConfig | None = None,
+        ctrl_dt_s: float = 1.0 / 30.0,
+    ) -> None:
+        self.loaded = loaded
+        self.base = None if loaded.residual is None else AdmittancePolicy(controller, ctrl_dt_s)
+        self._keys = tuple(loaded.model.observation_space.spaces)
+
+    @property
+    def last_output(self) -> Any:
+        """The base controller's last output (torque for the harness), None for a plain model."""
+        return None if self.base is None else self.base.last_output
+
+    def reset(self) -> None:
+        if self.base is not None:
+            self.base.reset()
+
+    def act(self, observation: Mapping[str, NDArray]) -> NDArray[np.float32]:
+        residual = self.loaded.residual
+        if self.base is None or residual is None:
+            obs = {k: observation[k] for k in self._keys}
+            a = self.loaded.model.predict(obs, deterministic=True)[0]
+            return np.clip(np.asarray(a, np.float64).reshape(6), -1, 1).astype(np.float32)
+        base = self.base.act(observation)
+        obs = residual_observation(observation, base, residual)
+        r = self.loaded.model.predict(obs, deterministic=True)[0]
+        return compose_action(base, r, residual)
+
+
+def policy_factory(path: str | Path) -> tuple[Callable[[Any, float], Policy], dict[str, Any]]:
+    """``(make_policy(scenario, ctrl_dt_s), description)`` for ``training.evaluate``; the base
+    controller is the scenario's (``scenario.controller``)."""
+    loaded = load_model(path)
+
+    def make(scenario: Any, ctrl_dt_s: float) -> Policy:
+        controller = getattr(scenario, "controller", None)
+        return ModelPolicy(loaded, controller, ctrl_dt_s)
+
+    return make, loaded.describe()
