@@ -2,7 +2,12 @@
 
 Subcommands:
   eval      evaluate a policy over the scenarios (the main job; ``training.evaluate``)
+  train     train a residual policy with stable-baselines3 (``training.train``)
+  bridge    run a policy on a real UR5e (or the twin) through ur_rtde (``inspect_env.real``)
+  twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
   bench     benchmarks: ``controller``, ``perception``, ``env``
+
+``inspect-env COMMAND --help`` describes each.
 """
 
 from __future__ import annotations
@@ -30,7 +35,25 @@ def _eval(argv: list[str]) -> int:
     return int(run(argv) or 0)
 
 
-COMMANDS = {"eval": _eval, "bench": _bench}
+def _train(argv: list[str]) -> int:
+    from training.train import main as run
+
+    return int(run(argv) or 0)
+
+
+def _bridge(argv: list[str]) -> int:
+    from inspect_env.real.cli import bridge_main
+
+    return int(bridge_main(argv) or 0)
+
+
+def _twin(argv: list[str]) -> int:
+    from inspect_env.real.cli import twin_main
+
+    return int(twin_main(argv) or 0)
+
+
+COMMANDS = {"eval": _eval, "train": _train, "bridge": _bridge, "twin": _twin, "bench": _bench}
 
 
 def main(argv: list[str] | None = None) -> int:
