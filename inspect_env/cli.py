@@ -2,6 +2,7 @@
 
 Subcommands:
   eval      evaluate a policy over the scenarios (the main job; ``training.evaluate``)
+  teleop    a person aligns the camera from the keyboard in the MuJoCo viewer, timed
   train     train a residual policy with stable-baselines3 (``training.train``)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde (``inspect_env.real``)
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
@@ -35,6 +36,12 @@ def _eval(argv: list[str]) -> int:
     return int(run(argv) or 0)
 
 
+def _teleop(argv: list[str]) -> int:
+    from training.teleop import main as run
+
+    return int(run(argv) or 0)
+
+
 def _train(argv: list[str]) -> int:
     from training.train import main as run
 
@@ -53,7 +60,7 @@ def _twin(argv: list[str]) -> int:
     return int(twin_main(argv) or 0)
 
 
-COMMANDS = {"eval": _eval, "train": _train, "bridge": _bridge, "twin": _twin, "bench": _bench}
+COMMANDS = {"eval": _eval, "teleop": _teleop, "train": _train, "bridge": _bridge, "twin": _twin, "bench": _bench}
 
 
 def main(argv: list[str] | None = None) -> int:
