@@ -1,0 +1,479 @@
+"""``inspect-env train``: train a residual policy on top of the admittance law (SB3, CPU).
+
+Usage::
+
+    inspect-env train [--algo sac|ppo] [--timesteps N] [--n-envs K] [--seed S] [--out DIR]
+                      [--config FILE.json] [--reward KEY=W ...] [...]  (``--help`` lists all)
+
+Env: ``InspectSurfaceEnv(preset, include_depth=False)`` (image-free, ray-cast ROI) under
+:class:`training.residual.ResidualWrapper`, truncated by ``TimeLimit`` at ``--episode-s``.
+Seeds: env ``i`` of ``K`` resets episode ``j`` with ``seed + i + j K`` (training seeds from
+``--seed``); training refuses to reach ``--eval-seed``, so evaluation scenes (seeds from
+``--eval-seed``, 10 000 by default) are never trained on. Every ``--eval-every`` steps the
+deterministic policy runs ``--eval-episodes`` episodes through the harness (``training.evaluate``
+rollouts, ``training.metrics`` definitions, the unmodified scene) and the metrics go to
+TensorBoard and ``eval.csv``; the best of these is kept as ``best.zip``.
+
+Output in ``--out``: ``<name>.zip`` (final model) and ``<name>.json`` (run config: every flag,
+versions, seeds, wall time, the residual config; :mod:`training.policies` rebuilds the policy
+from it), ``best.zip``/``best.json``, ``checkpoints/``, ``tb/`` (TensorBoard), ``eval.csv`` and
+``<name>_curve.png``. A ``--config`` file holds the same options as JSON (flags override it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from controllers.admittance import AdmittanceConfig
+from controllers.policy import AdmittancePolicy
+from inspect_env.config import from_mapping
+from inspect_env.env import InspectSurfaceEnv
+from inspect_env.env_config import RewardWeights
+from inspect_env.errors import ConfigError, InspectEnvError
+from training import metrics as M
+from training.policies import LoadedModel, ModelPolicy, run_config_path
+from training.residual import ResidualConfig, ResidualWrapper
+
+EXIT_BAD_INPUT = 2
+EVAL_FIELDS = (
+    "timesteps",
+    "wall_s",
+    "median_convergence_s",
+    "p90_convergence_s",
+    "mean_final_error_deg",
+    "success_rate",
+    "max_speed_mps",
+    "mean_return",
+)
+
+
+# --- envs --------------------------------------------------------------------------------------
+class SeededResets(gym.Wrapper):
+    """Reset episode ``j`` of env ``rank`` of ``n_envs`` with seed ``base + rank + j n_envs``
+    (any seed passed in is ignored); ``ConfigError`` once a seed would reach ``limit``."""
+
+    def __init__(self, env: gym.Env, base: int, rank: int, n_envs: int, limit: int) -> None:
+        super().__init__(env)
+        self._next, self._stride, self._limit = base + rank, n_envs, limit
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        seed = self._next
+        if seed >= self._limit:
+            raise ConfigError(
+                f"training seed {seed} would reach the evaluation seeds "
+                f"(>= {self._limit}); raise --eval-seed or train less"
+            )
+        self._next += self._stride
+        return self.env.reset(seed=seed, options=options)
+
+
+def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
+    """``InspectSurfaceEnv`` options; training uses ``--reward`` weights, evaluation never."""
+    kw: dict[str, Any] = {"preset": args.preset, "include_depth": False, "noise": args.noise}
+    if training and args.reward:
+        kw["reward"] = from_mapping(RewardWeights, args.reward)
+    return kw
+
+
+def residual_config(args: argparse.Namespace) -> ResidualConfig:
+    return ResidualConfig(
+        scale=args.scale, bound=args.bound, v_max_mps=args.v_max, w_max_radps=args.w_max
+    )
+
+
+def make_env_fn(args: argparse.Namespace, rank: int):
+    def make() -> gym.Env:
+        from stable_baselines3.common.monitor import Monitor
+
+        env = InspectSurfaceEnv(**env_kwargs(args, training=True))
+        steps = int(round(args.episode_s / env.cfg.ctrl_dt_s))
+        env = ResidualWrapper(env, residual_config(args), AdmittanceConfig())
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=steps)
+        return Monitor(SeededResets(env, args.seed, rank, args.n_envs, args.eval_seed))
+
+    return make
+
+
+def make_vec_env(args: argparse.Namespace):
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    fns = [make_env_fn(args, i) for i in range(args.n_envs)]
+    if args.vec == "subproc" and args.n_envs > 1:
+        return SubprocVecEnv(fns, start_method="spawn")
+    return DummyVecEnv(fns)
+
+
+# --- evaluation --------------------------------------------------------------------------------
+def evaluate_policy(policy: Any, args: argparse.Namespace) -> dict[str, float]:
+    """Harness metrics of ``policy`` over ``--eval-episodes`` seeds from ``--eval-seed``."""
+    from training.evaluate import rollout
+
+    env = InspectSurfaceEnv(**env_kwargs(args, training=False))
+    try:
+        dt, n = env.cfg.ctrl_dt_s, int(round(args.eval_s / env.cfg.ctrl_dt_s))
+        recs = []
+        for i in range(args.eval_episodes):
+            trace, _ = rollout(env, policy, args.eval_seed + i, n)
+            recs.append(M.episode_metrics(trace, dt, args.v_max))
+    finally:
+        env.close()
+    tc = M.summarise([r["convergence_time_s"] for r in recs])
+    return {
+        "median_convergence_s": tc.median if tc.n_missing == 0 else math.inf,
+        "p90_convergence_s": tc.p90 if tc.n_missing == 0 else math.inf,
+        "mean_final_error_deg": float(np.mean([r["final_error_deg"] for r in recs])),
+        "success_rate": float(np.mean([r["success"] for r in recs])),
+        "max_speed_mps": float(max(r["peak_linear_speed_mps"] for r in recs)),
+    }
+
+
+def _callbacks(args: argparse.Namespace, out: Path, run_config: dict[str, Any]):
+    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+    from tqdm import tqdm
+
+    class Harness(BaseCallback):
+        """Periodic harness evaluation, ``eval.csv``, best model, progress bar."""
+
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=args.timesteps, unit="step", desc="train", smoothing=0.05)
+            self.t0, self.next_eval, self.best = time.time(), args.eval_every, (-1.0, math.inf)
+            self.last_eval = -1
+            (out / "eval.csv").write_text(",".join(EVAL_FIELDS) + "\n")
+
+        def _on_step(self) -> bool:
+            self.bar.update(self.num_timesteps - self.bar.n)
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += args.eval_every
+                self._evaluate()
+            return True
+
+        def _evaluate(self) -> None:
+            self.last_eval = self.num_timesteps
+            loaded = LoadedModel(
+                self.model, args.algo.upper(), out, {}, residual_config(args), False
+            )
+            m = evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), args)
+            rets = [ep["r"] for ep in self.model.ep_info_buffer] or [math.nan]
+            row = {
+                "timesteps": self.num_timesteps,
+                "wall_s": time.time() - self.t0,
+                **m,
+                "mean_return": float(np.mean(rets)),
+            }
+            for k, v in m.items():
+                self.logger.record(f"eval/{k}", v)
+            with open(out / "eval.csv", "a") as f:
+                f.write(",".join(f"{row[k]:.6g}" for k in EVAL_FIELDS) + "\n")
+            score = (m["success_rate"], m["median_convergence_s"])
+            if score[0] > self.best[0] or (score[0] == self.best[0] and score[1] < self.best[1]):
+                self.best = score
+                self.model.save(out / "best.zip")
+                _write_json(
+                    out / "best.json",
+                    {**run_config, "timesteps_trained": self.num_timesteps, "selection": row},
+                )
+            self.bar.set_postfix(
+                tc=f"{m['median_convergence_s']:.2f}s", ok=f"{m['success_rate']:.2f}"
+            )
+
+        def _on_training_end(self) -> None:
+            if self.last_eval != self.num_timesteps:  # not evaluated at this step already
+                self._evaluate()
+            self.bar.close()
+
+    class CriticBurnIn(BaseCallback):
+        """Hold the SAC actor at its initial (zero-residual) weights for ``--burn-in`` steps, so
+        the critic first learns the value of the base law before the actor follows it (an
+        untrained critic otherwise drags the residual to a harmful constant)."""
+
+        def _on_training_start(self) -> None:
+            actor = getattr(self.model, "actor", None)
+            self.saved = (
+                None if actor is None else {k: v.clone() for k, v in actor.state_dict().items()}
+            )
+
+        def _on_step(self) -> bool:
+            if self.saved is not None and self.num_timesteps < args.burn_in:
+                self.model.actor.load_state_dict(self.saved)
+            return True
+
+    every = max(1, args.checkpoint_every // args.n_envs)
+    ckpt = CheckpointCallback(every, str(out / "checkpoints"), name_prefix=args.name)
+    return [CriticBurnIn(), Harness(), ckpt]
+
+
+# --- model and run config ----------------------------------------------------------------------
+def start_at_zero_residual(actor: Any, log_std: float) -> None:
+    """Zero the SAC actor's mean layer and set its log-std bias to ``log_std``: the first
+    deterministic policy is exactly the admittance law and exploration stays near it, so early
+    data is about improving the base law rather than recovering from a random one."""
+    import torch
+
+    with torch.no_grad():
+        actor.mu.weight.zero_()
+        actor.mu.bias.zero_()
+        actor.log_std.weight.zero_()
+        actor.log_std.bias.fill_(log_std)
+
+
+def build_model(args: argparse.Namespace, venv: Any, out: Path):
+    import stable_baselines3 as sb3
+
+    net = [int(x) for x in args.net_arch.split(",") if x]
+    common = {
+        "learning_rate": args.learning_rate,
+        "gamma": args.gamma,
+        "seed": args.seed,
+        "device": args.device,
+        "verbose": 0,
+        "tensorboard_log": str(out / "tb"),
+    }
+    if args.algo == "sac":
+        model = sb3.SAC(
+            "MultiInputPolicy",
+            venv,
+            buffer_size=args.buffer_size,
+            batch_size=args.batch_size,
+            learning_starts=args.learning_starts,
+            train_freq=1,
+            gradient_steps=args.gradient_steps,
+            ent_coef=args.ent_coef,
+            policy_kwargs={"net_arch": net},
+            **common,
+        )
+        start_at_zero_residual(model.actor, args.init_log_std)
+        return model
+    n_steps = max(8, args.ppo_steps // args.n_envs)
+    return sb3.PPO(
+        "MultiInputPolicy",
+        venv,
+        n_steps=n_steps,
+        batch_size=min(args.batch_size, n_steps * args.n_envs),
+        policy_kwargs={"net_arch": net},
+        **common,
+    )
+
+
+def _versions() -> dict[str, str]:
+    import gymnasium
+    import mujoco
+    import stable_baselines3
+    import torch
+
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        commit = ""
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gymnasium.__version__,
+        "mujoco": mujoco.__version__,
+        "git_commit": commit or "unknown",
+    }
+
+
+def make_run_config(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]:
+    """Everything needed to reproduce the run and rebuild its policy (``training.policies``)."""
+    res = residual_config(args)
+    flags = {k: v for k, v in vars(args).items() if k != "config"}
+    return {
+        "format": "inspect-env-run/1",
+        "algorithm": args.algo.upper(),
+        "residual": True,
+        "residual_scale": res.scale,
+        "residual_config": res.as_dict(),
+        "controller": asdict(AdmittanceConfig()),
+        "env": env_kwargs(args, training=False),
+        "train_reward": flags["reward"] or {},
+        "seed": args.seed,
+        "train_seeds": f"from {args.seed}, env i episode j: seed + i + j * n_envs",
+        "eval_seeds": f"{args.eval_seed} .. {args.eval_seed + args.eval_episodes - 1}",
+        "command": "inspect-env train " + " ".join(argv),
+        "flags": flags,
+        "versions": _versions(),
+        "machine": {"cpus": _cpus(), "platform": platform.platform()},
+    }
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    path.write_text(json.dumps(data, indent=2, default=str) + "\n")
+
+
+def plot_curve(out: Path, name: str, baseline: dict[str, float] | None, eval_s: float) -> Path:
+    """``<name>_curve.png`` from ``eval.csv``: median convergence time [s] (an eval in which
+    some episode never converged is drawn at ``eval_s``, the episode length), success rate and
+    mean training return against env steps; the admittance baseline dashed (it is also the
+    policy at step 0: the actor starts at a zero residual)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = np.atleast_1d(np.genfromtxt(out / "eval.csv", delimiter=",", names=True))
+    steps = r["timesteps"]
+    tc = np.where(np.isfinite(r["median_convergence_s"]), r["median_convergence_s"], eval_s)
+    fig, ax = plt.subplots(1, 3, figsize=(12, 3.2), constrained_layout=True)
+    ax[0].plot(steps, tc, "o-", label="residual")
+    ax[0].axhline(eval_s, ls=":", c="r", label="not converged")
+    ax[1].plot(steps, r["success_rate"], "o-")
+    ax[2].plot(steps, r["mean_return"], "o-")
+    if baseline:
+        ax[0].axhline(baseline["median_convergence_s"], ls="--", c="k", label="admittance")
+        ax[1].axhline(baseline["success_rate"], ls="--", c="k")
+    ax[0].set(xlabel="env steps", ylabel="eval median convergence time [s]")
+    ax[1].set(xlabel="env steps", ylabel="eval success rate", ylim=(-0.05, 1.05))
+    ax[2].set(xlabel="env steps", ylabel="mean training episode return")
+    ax[0].legend(fontsize=8)
+    path = out / f"{name}_curve.png"
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+def _reward_item(text: str) -> tuple[str, float]:
+    key, sep, value = text.partition("=")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"--reward takes KEY=WEIGHT, got {text!r}")
+    return key, float(value)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="inspect-env train", description=__doc__.split("\n")[0])
+    add = p.add_argument
+    add("--config", type=Path, help="JSON file of these options (flags override it)")
+    add("--algo", choices=("sac", "ppo"), default="sac")
+    add("--timesteps", type=int, default=45_000, help="env steps in all (default 45000)")
+    add("--n-envs", type=int, default=2)
+    add("--vec", choices=("dummy", "subproc"), default="subproc")
+    add("--seed", type=int, default=0, help="RNG seed and first training scene seed")
+    add("--eval-seed", type=int, default=10_000, help="first evaluation seed")
+    add("--eval-episodes", type=int, default=8)
+    add("--eval-every", type=int, default=10_000, help="env steps between evaluations")
+    add("--eval-s", type=float, default=8.0, help="evaluation episode length [s]")
+    add("--checkpoint-every", type=int, default=20_000)
+    add("--episode-s", type=float, default=8.0, help="training episode length [s]")
+    add("--preset", choices=("randomised", "paper"), default="randomised")
+    add("--noise", choices=("ideal", "d405"), default="d405")
+    add(
+        "--reward",
+        type=_reward_item,
+        nargs="*",
+        default=[],
+        metavar="KEY=W",
+        help="training reward weights (RewardWeights fields); metrics never use them",
+    )
+    add("--scale", type=float, default=0.2)
+    add("--bound", type=float, default=1.0)
+    add("--v-max", type=float, default=0.1, help="camera speed limit [m/s]")
+    add("--w-max", type=float, default=0.1 / 0.3, help="tilt-rate limit [rad/s]")
+    add("--net-arch", default="64,64")
+    add("--learning-rate", type=float, default=3e-4)
+    add("--gamma", type=float, default=0.98)
+    add("--batch-size", type=int, default=256)
+    add("--buffer-size", type=int, default=200_000)
+    add("--learning-starts", type=int, default=500)
+    add("--ent-coef", default="auto_0.02", help="SAC entropy coefficient ('auto_<init>' tunes)")
+    add("--burn-in", type=int, default=6_000, help="SAC: env steps with the actor held fixed")
+    add("--init-log-std", type=float, default=-2.0, help="SAC initial log std (pre-tanh)")
+    add("--gradient-steps", type=int, default=1, help="SAC updates per vector step")
+    add("--ppo-steps", type=int, default=2048, help="PPO rollout length (all envs)")
+    add("--device", default="cpu")
+    add("--torch-threads", type=int, default=1)
+    add("--out", type=Path, default=Path("runs/residual"))
+    add("--name", default="residual_sac")
+    return p
+
+
+def parse_args(argv: list[str]) -> argparse.Namespace:
+    parser = build_parser()
+    first, _ = parser.parse_known_args(argv)
+    if first.config is not None:
+        try:
+            data = json.loads(Path(first.config).read_text())
+        except (OSError, ValueError) as exc:
+            raise ConfigError(f"--config {first.config}: {exc}") from None
+        valid = {a.dest for a in parser._actions} - {"help", "config"}
+        if bad := sorted(set(data) - valid):
+            raise ConfigError(f"--config: unknown options {bad}; valid: {', '.join(sorted(valid))}")
+        parser.set_defaults(**data)
+    args = parser.parse_args(argv)
+    args.reward = dict(args.reward) if isinstance(args.reward, list) else dict(args.reward)
+    if args.n_envs < 1 or args.timesteps < 1:
+        raise ConfigError("--n-envs and --timesteps must be >= 1")
+    residual_config(args)  # validate early
+    from_mapping(RewardWeights, args.reward)
+    return args
+
+
+def train(args: argparse.Namespace, argv: list[str]) -> Path:
+    """Run one training; returns the saved model's path."""
+    import torch
+
+    torch.set_num_threads(args.torch_threads)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    run_config = make_run_config(args, argv)
+    baseline = evaluate_policy(AdmittancePolicy(AdmittanceConfig()), args)
+    run_config["baseline_eval"] = baseline
+    venv = make_vec_env(args)
+    t0 = time.time()
+    try:
+        model = build_model(args, venv, out)
+        model.learn(
+            args.timesteps, callback=_callbacks(args, out, run_config), tb_log_name=args.name
+        )
+    finally:
+        venv.close()
+    path = out / f"{args.name}.zip"
+    model.save(path)
+    run_config.update(wall_time_s=time.time() - t0, timesteps_trained=model.num_timesteps)
+    _write_json(run_config_path(path), run_config)
+    plot_curve(out, args.name, baseline, args.eval_s)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``inspect-env train``; 0 on success, 2 on bad input."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    except (InspectEnvError, TypeError, ValueError) as exc:
+        print(f"inspect-env train: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    path = train(args, argv)
+    print(f"saved {path} and {run_config_path(path)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
