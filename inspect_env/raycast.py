@@ -1,9 +1,11 @@
 """A fast depth source for the image-free env: ray-cast only the perception ROI.
 
-The ROI pixels that perception would read are cast as rays (``mj_multiRay``) from the true
-camera; the planar z of each hit forms a depth crop with its own intrinsics (the same focal
-lengths, the principal point shifted), which then goes through the same error model and the
-same ``estimate_normal`` as a rendered frame. Only geom group 0 (table and surface) is hit.
+Only the ROI pixels that perception would read (every ``stride``-th pixel of its window) are
+cast as rays (``mj_multiRay``) from the true camera; the planar z of each hit forms a small
+depth image with its own intrinsics (focal lengths divided by the stride, the principal point
+moved into the window), which goes through the same error model (scaled from fx, so the
+noise per pixel is the full frame's) and the same ``estimate_normal`` as a rendered frame.
+Only geom group 0 (table and surface) is hit.
 """
 
 from __future__ import annotations
@@ -24,12 +26,14 @@ class RoiRaycaster:
                  perception: PerceptionConfig, max_range_m: float = 2.0) -> None:
         self.model = model
         roi = default_roi(intrinsics, perception)
-        w, h = roi.u1 - roi.u0, roi.v1 - roi.v0
-        self.intrinsics = Intrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx - roi.u0,
-                                     intrinsics.cy - roi.v0, w, h)
-        self.perception_config = replace(perception, roi_px=min(w, h), stride=roi.stride)
+        s = roi.stride
+        us, vs = np.arange(roi.u0, roi.u1, s), np.arange(roi.v0, roi.v1, s)
+        w, h = len(us), len(vs)
+        self.intrinsics = Intrinsics(intrinsics.fx / s, intrinsics.fy / s,
+                                     (intrinsics.cx - roi.u0) / s, (intrinsics.cy - roi.v0) / s, w, h)
+        self.perception_config = replace(perception, roi_px=min(w, h), stride=1)
         self._shape = (h, w)
-        u, v = np.meshgrid(np.arange(roi.u0, roi.u1), np.arange(roi.v0, roi.v1))
+        u, v = np.meshgrid(us, vs)
         rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy,
                          np.ones_like(u, dtype=float)], axis=-1).reshape(-1, 3)
         self._norm = np.linalg.norm(rays, axis=1)

@@ -64,6 +64,9 @@ def build_model(intrinsics: Intrinsics, model_path: str | Path | None = None) ->
     set_depth_clip(model)
     for name in SURFACE_GEOMS.values():  # their pose is edited per episode: no frame shortcut
         model.geom_sameframe[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)] = 0
+    # The camera site gets a per-episode mount error; compiled with identity rotation it would
+    # take the body's rotation and ignore an edited site_quat (the MuJoCo camera would not).
+    model.site_sameframe[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.SITE_CAMERA)] = 0
     return model
 
 

@@ -39,3 +39,20 @@ def test_env_renderer_follows_height_field_changes():
         depth = env.render()
         assert abs(float(depth[120, 212]) - env.cfg.standoff_m) < 3e-3, seed
     env.close()
+
+
+def test_mount_error_moves_the_true_camera_and_the_rendered_one_alike():
+    """The optical-frame site (truth, ray casting) and the MuJoCo camera (render) agree."""
+    from inspect_env.frames import R_OPT_MJCAM
+
+    env = InspectSurfaceEnv(preset="randomised", include_depth=False, mount_error_deg=3.0)
+    for seed in range(3):
+        env.reset(seed=seed)
+        idx = env.sim.idx
+        R_site = env.data.site_xmat[idx.site_camera].reshape(3, 3)
+        R_cam = env.data.cam_xmat[idx.camera_id].reshape(3, 3)
+        np.testing.assert_allclose(R_site @ R_OPT_MJCAM, R_cam, atol=1e-9)
+        np.testing.assert_allclose(env.data.site_xpos[idx.site_camera],
+                                   env.data.cam_xpos[idx.camera_id], atol=1e-12)
+        R_flange = env.data.site_xmat[idx.site_flange].reshape(3, 3)
+        assert np.degrees(np.arccos(np.clip((np.trace(R_flange.T @ R_site) - 1) / 2, -1, 1))) > 0.1
