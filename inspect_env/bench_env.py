@@ -37,8 +37,12 @@ def bench_variant(include_depth: bool, steps: int, seed: int = 0) -> dict[str, f
             policy.reset()
     env.close()
     wall = float(np.sum(per_step))
-    return {"steps_per_s": steps / wall, "real_time_factor": sim_s / wall,
-            "median_ms": 1e3 * float(np.median(per_step)), "p90_ms": 1e3 * float(np.percentile(per_step, 90))}
+    return {
+        "steps_per_s": steps / wall,
+        "real_time_factor": sim_s / wall,
+        "median_ms": 1e3 * float(np.median(per_step)),
+        "p90_ms": 1e3 * float(np.percentile(per_step, 90)),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -48,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'variant':<28}{'steps/s':>10}{'RTF':>8}{'median ms':>12}{'p90 ms':>9}")
     for name, depth in (("InspectSurface-v0 (image)", True), ("InspectSurfaceLite-v0", False)):
         r = bench_variant(depth, args.steps)
-        print(f"{name:<28}{r['steps_per_s']:>10.1f}{r['real_time_factor']:>8.2f}"
-              f"{r['median_ms']:>12.2f}{r['p90_ms']:>9.2f}")
+        print(
+            f"{name:<28}{r['steps_per_s']:>10.1f}{r['real_time_factor']:>8.2f}"
+            f"{r['median_ms']:>12.2f}{r['p90_ms']:>9.2f}"
+        )
     return 0

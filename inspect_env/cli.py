@@ -18,7 +18,9 @@ import sys
 
 
 def _bench(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="inspect-env bench", description="Print benchmark figures.")
+    parser = argparse.ArgumentParser(
+        prog="inspect-env bench", description="Print benchmark figures."
+    )
     parser.add_argument("what", choices=["controller", "perception", "env"])
     args, rest = parser.parse_known_args(argv)
     if args.what == "controller":
@@ -60,7 +62,14 @@ def _twin(argv: list[str]) -> int:
     return int(twin_main(argv) or 0)
 
 
-COMMANDS = {"eval": _eval, "teleop": _teleop, "train": _train, "bridge": _bridge, "twin": _twin, "bench": _bench}
+COMMANDS = {
+    "eval": _eval,
+    "teleop": _teleop,
+    "train": _train,
+    "bridge": _bridge,
+    "twin": _twin,
+    "bench": _bench,
+}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -70,7 +79,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv else 2
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
-        print(f"inspect-env: unknown command {command!r}; valid: {', '.join(COMMANDS)}", file=sys.stderr)
+        print(
+            f"inspect-env: unknown command {command!r}; valid: {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
         return 2
     return COMMANDS[command](rest)
 

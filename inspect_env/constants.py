@@ -71,6 +71,7 @@ D405_IDEAL_RANGE_M = (0.07, 0.50)
 D405_FPS = (30, 60, 90)
 
 # --- Action scale of the environment (camera-frame twist; our choice, documented) -----------
-# action in [-1, 1]^6 -> twist_cam = (a[:3] * ACTION_LINEAR_SCALE_MPS, a[3:] * ACTION_ANGULAR_SCALE_RADPS)
+# action in [-1, 1]^6 -> twist_cam = (a[:3] * ACTION_LINEAR_SCALE_MPS,
+#                                     a[3:] * ACTION_ANGULAR_SCALE_RADPS)
 ACTION_LINEAR_SCALE_MPS = 0.25
 ACTION_ANGULAR_SCALE_RADPS = 1.0

@@ -1,7 +1,8 @@
 """``InspectSurfaceEnv``: a UR5e with an eye-in-hand D405 over randomised surfaces.
 
 Action: ``Box(-1, 1, (6,), float32)``, a camera-frame twist ``(v, w)`` about the camera optical
-origin: ``v = a[:3] * ACTION_LINEAR_SCALE_MPS`` (0.25 m/s), ``w = a[3:] * ACTION_ANGULAR_SCALE_RADPS``
+origin: ``v = a[:3] * ACTION_LINEAR_SCALE_MPS`` (0.25 m/s),
+``w = a[3:] * ACTION_ANGULAR_SCALE_RADPS``
 (1.0 rad/s). The env turns it into a base-frame speedL twist with the TCP pose and the servo
 executes it at the 2 ms physics step (acceleration ``servo_acceleration``).
 
@@ -11,7 +12,8 @@ Timing: the D405 frame clock (``ctrl_hz`` = 30/60/90) and the UR's 2 ms servo cl
 commensurate (1/30 s = 16.67 steps), as on the real system, so each control step runs the
 physics steps up to the next frame time (17, 17, 16, ...): the mean control period is exactly
 ``1 / ctrl_hz`` and no step drifts more than one servo period. Rendering happens once per
-control step, never per physics step; the estimate in an observation is ``perception_latency_frames``
+control step, never per physics step; the estimate in an observation is
+``perception_latency_frames``
 frames old (1 by default).
 
 ``info`` carries ground truth: ``error_deg`` (true angle between the optical axis and -n at the
@@ -35,15 +37,23 @@ from inspect_env.camera import DepthRenderer, Intrinsics, apply_depth_noise, sam
 from inspect_env.env_config import EnvConfig, make_config
 from inspect_env.episode import Episode, sample_episode
 from inspect_env.errors import ActionError, ModelError
-from inspect_env.frames import R_OPT_MJCAM, T_to_pose, angle_between_deg, invert_T, matrix_to_quat
-from inspect_env.frames import quat_to_matrix, rotate_twist, rotvec_to_matrix
+from inspect_env.frames import (
+    R_OPT_MJCAM,
+    T_to_pose,
+    angle_between_deg,
+    invert_T,
+    matrix_to_quat,
+    quat_to_matrix,
+    rotate_twist,
+    rotvec_to_matrix,
+)
 from inspect_env.ik import solve_ik
 from inspect_env.observation import ObservationConfig, build_observation, observation_space
 from inspect_env.operators import Operator
 from inspect_env.perception import NormalEstimate, PerceptionConfig, estimate_normal
 from inspect_env.raycast import RoiRaycaster
-from inspect_env.robot import point_jacobian_base
 from inspect_env.rewards import reward_terms, weighted_sum
+from inspect_env.robot import point_jacobian_base
 from inspect_env.scene import SceneIndex, apply_surface, build_model, place_surface
 from inspect_env.servo import ServoConfig
 from inspect_env.sim import ArmSim
@@ -58,9 +68,15 @@ class InspectSurfaceEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 30}
 
-    def __init__(self, preset: str = "randomised", include_depth: bool = True,
-                 render_mode: str | None = None, config: EnvConfig | None = None,
-                 perception: PerceptionConfig | None = None, **options: Any) -> None:
+    def __init__(
+        self,
+        preset: str = "randomised",
+        include_depth: bool = True,
+        render_mode: str | None = None,
+        config: EnvConfig | None = None,
+        perception: PerceptionConfig | None = None,
+        **options: Any,
+    ) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         self.cfg = config or make_config(preset, include_depth=include_depth, **options)
@@ -73,8 +89,10 @@ class InspectSurfaceEnv(gym.Env):
         self.sim = ArmSim(model=self.model)
         self.data = self.sim.data
         self.scene = SceneIndex.of(self.model)
-        self._cam_site_nominal = (self.model.site_pos[self.sim.idx.site_camera].copy(),
-                                  self.model.site_quat[self.sim.idx.site_camera].copy())
+        self._cam_site_nominal = (
+            self.model.site_pos[self.sim.idx.site_camera].copy(),
+            self.model.site_quat[self.sim.idx.site_camera].copy(),
+        )
         self._cam_pos_nominal = self.model.cam_pos[self.sim.idx.camera_id].copy()
         self.obs_cfg = ObservationConfig(include_depth=self.cfg.include_depth)
         self.observation_space = observation_space(self.obs_cfg)
@@ -95,8 +113,10 @@ class InspectSurfaceEnv(gym.Env):
             if self._start(episode):
                 break
         else:
-            raise ModelError(f"no reachable start pose in {MAX_RESET_TRIES} draws; "
-                             "narrow initial_error_deg / plane_tilt_deg")
+            raise ModelError(
+                f"no reachable start pose in {MAX_RESET_TRIES} draws; "
+                "narrow initial_error_deg / plane_tilt_deg"
+            )
         self.episode = episode
         self._noise_state = sample_episode_error(episode.noise, self.np_random)
         self.operator.reset(self.np_random)
@@ -115,13 +135,18 @@ class InspectSurfaceEnv(gym.Env):
         """Apply an episode to model and data; False if its start pose is unreachable."""
         hfield_changed = apply_surface(self.model, self.scene, ep.surface)
         self._apply_mount_error(ep)
-        self.sim.servo.config = replace(ServoConfig(), acceleration=self.cfg.servo_acceleration,
-                                        latency_s=ep.servo_latency_s, velocity_gain=ep.servo_gain)
+        self.sim.servo.config = replace(
+            ServoConfig(),
+            acceleration=self.cfg.servo_acceleration,
+            latency_s=ep.servo_latency_s,
+            velocity_gain=ep.servo_gain,
+        )
         mujoco.mj_resetData(self.model, self.data)
         place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
         idx = self.sim.idx
-        q, ok = solve_ik(self.model, idx, idx.site_camera, ep.R_world_cam, ep.p_world_cam,
-                         C.UR5E_HOME_Q)
+        q, ok = solve_ik(
+            self.model, idx, idx.site_camera, ep.R_world_cam, ep.p_world_cam, C.UR5E_HOME_Q
+        )
         if not ok or self._near_singular(q):
             return False
         self.sim.reset_to(q)
@@ -144,8 +169,12 @@ class InspectSurfaceEnv(gym.Env):
     def _near_singular(self, q: NDArray) -> bool:
         """True if the start pose is already where the servo slows down (no room to move)."""
         self.sim.reset_to(q)
-        J = point_jacobian_base(self.model, self.data, self.sim.idx,
-                                self.data.site_xpos[self.sim.idx.site_camera].copy())
+        J = point_jacobian_base(
+            self.model,
+            self.data,
+            self.sim.idx,
+            self.data.site_xpos[self.sim.idx.site_camera].copy(),
+        )
         s = np.linalg.svd(J, compute_uv=False)
         return bool(s[0] / s[-1] > 0.5 * self.sim.servo.config.cond_slowdown)
 
@@ -200,25 +229,42 @@ class InspectSurfaceEnv(gym.Env):
     def _perceive(self) -> tuple[NormalEstimate, NDArray | None]:
         """Capture a frame now; returns its estimate and (image env) the noisy depth [m]."""
         if self.cfg.uses_raycast:
-            depth, intr = self._raycaster.capture(self.data, self.sim.idx.site_camera), self._raycaster.intrinsics
+            depth, intr = (
+                self._raycaster.capture(self.data, self.sim.idx.site_camera),
+                self._raycaster.intrinsics,
+            )
             cfg = self._raycaster.perception_config
         else:
             if self._renderer is None:
                 self._renderer = DepthRenderer(self.model, self.intrinsics)
-            depth, intr, cfg = self._renderer.render(self.data), self.intrinsics, self.perception_cfg
-        noisy = apply_depth_noise(depth, intr, self.episode.noise, self.np_random, self._noise_state)
+            depth, intr, cfg = (
+                self._renderer.render(self.data),
+                self.intrinsics,
+                self.perception_cfg,
+            )
+        noisy = apply_depth_noise(
+            depth, intr, self.episode.noise, self.np_random, self._noise_state
+        )
         return estimate_normal(noisy, intr, cfg), (noisy if self.cfg.include_depth else None)
 
     def _observation(self) -> dict[str, NDArray]:
         est, depth = self._frames[0]  # the frame delivered now: perception_latency_frames old
-        return build_observation(self.obs_cfg, est, self.sim.tcp_pose_base(),
-                                 self.sim.tcp_twist_base(), self._operator_cmd,
-                                 self._prev_action, depth)
+        return build_observation(
+            self.obs_cfg,
+            est,
+            self.sim.tcp_pose_base(),
+            self.sim.tcp_twist_base(),
+            self._operator_cmd,
+            self._prev_action,
+            depth,
+        )
 
     def _true_camera(self) -> tuple[NDArray, NDArray]:
         idx = self.sim.idx
-        return (self.data.site_xmat[idx.site_camera].reshape(3, 3).copy(),
-                self.data.site_xpos[idx.site_camera].copy())
+        return (
+            self.data.site_xmat[idx.site_camera].reshape(3, 3).copy(),
+            self.data.site_xpos[idx.site_camera].copy(),
+        )
 
     def _truth(self) -> dict[str, Any]:
         R_wc, p_wc = self._true_camera()
@@ -239,13 +285,21 @@ class InspectSurfaceEnv(gym.Env):
             standoff = float(dist)
         tw = self.sim.tcp_twist_base()
         R_base_tcp = self.sim.T_base_tcp()[:3, :3]
-        return {"twist_cam": rotate_twist(tw, R_base_tcp.T),"error_deg": err, "n_true_cam": n_cam, "in_view": bool(on_surface),
-                "standoff_m": standoff, "surface_kind": self.episode.surface.kind,
-                "surface_params": dict(self.episode.surface.params), "t_s": self.sim.time_s,
-                "camera_speed_mps": float(np.linalg.norm(tw[:3])),
-                "camera_angular_speed_radps": float(np.linalg.norm(tw[3:])),
-                "perception_valid": bool(self._frames[0][0].valid),
-                "collision": self._contact_with_surface(), "T_base_cam_true": self._T_base_cam_true()}
+        return {
+            "twist_cam": rotate_twist(tw, R_base_tcp.T),
+            "error_deg": err,
+            "n_true_cam": n_cam,
+            "in_view": bool(on_surface),
+            "standoff_m": standoff,
+            "surface_kind": self.episode.surface.kind,
+            "surface_params": dict(self.episode.surface.params),
+            "t_s": self.sim.time_s,
+            "camera_speed_mps": float(np.linalg.norm(tw[:3])),
+            "camera_angular_speed_radps": float(np.linalg.norm(tw[3:])),
+            "perception_valid": bool(self._frames[0][0].valid),
+            "collision": self._contact_with_surface(),
+            "T_base_cam_true": self._T_base_cam_true(),
+        }
 
     def _T_base_cam_true(self) -> NDArray:
         R_wc, p_wc = self._true_camera()

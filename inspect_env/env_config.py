@@ -67,20 +67,34 @@ class EnvConfig:
     def __post_init__(self) -> None:
         require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
         bad = [k for k in self.surface_kinds if k not in SURFACE_KINDS]
-        require(not bad and len(self.surface_kinds) > 0,
-                f"unknown surface kinds {bad}; valid: {', '.join(SURFACE_KINDS)}")
-        require(self.ctrl_hz in CTRL_RATES_HZ, f"ctrl_hz must be one of {CTRL_RATES_HZ} (D405 rates)")
+        require(
+            not bad and len(self.surface_kinds) > 0,
+            f"unknown surface kinds {bad}; valid: {', '.join(SURFACE_KINDS)}",
+        )
+        require(
+            self.ctrl_hz in CTRL_RATES_HZ, f"ctrl_hz must be one of {CTRL_RATES_HZ} (D405 rates)"
+        )
         require(self.noise in NOISE_PRESETS, f"noise must be one of {tuple(NOISE_PRESETS)}")
-        require(self.depth_source in ("auto", "render", "raycast"),
-                "depth_source must be 'auto', 'render' or 'raycast'")
+        require(
+            self.depth_source in ("auto", "render", "raycast"),
+            "depth_source must be 'auto', 'render' or 'raycast'",
+        )
         lo, hi = self.initial_error_deg
-        require(0 <= lo <= hi <= 80, f"initial_error_deg must satisfy 0 <= lo <= hi <= 80, got {lo, hi}")
-        require(0 <= self.plane_tilt_deg[0] <= self.plane_tilt_deg[1] <= 75, "plane_tilt_deg in [0, 75]")
+        require(
+            0 <= lo <= hi <= 80, f"initial_error_deg must satisfy 0 <= lo <= hi <= 80, got {lo, hi}"
+        )
+        require(
+            0 <= self.plane_tilt_deg[0] <= self.plane_tilt_deg[1] <= 75, "plane_tilt_deg in [0, 75]"
+        )
         require(0.07 <= self.standoff_m <= 0.5, "standoff_m must lie in the D405 range 0.07-0.5 m")
         require(self.perception_latency_frames >= 0, "perception_latency_frames must be >= 0")
-        require(self.sim_dt_s > 0 and self.lost_view_timeout_s > 0, "sim_dt_s, lost_view_timeout_s > 0")
+        require(
+            self.sim_dt_s > 0 and self.lost_view_timeout_s > 0, "sim_dt_s, lost_view_timeout_s > 0"
+        )
         if self.include_depth and self.depth_source == "raycast":
-            raise ConfigError("include_depth needs the full frame: use depth_source 'render' or 'auto'")
+            raise ConfigError(
+                "include_depth needs the full frame: use depth_source 'render' or 'auto'"
+            )
 
     @property
     def ctrl_dt_s(self) -> float:
@@ -88,14 +102,24 @@ class EnvConfig:
 
     @property
     def uses_raycast(self) -> bool:
-        return self.depth_source == "raycast" or (self.depth_source == "auto" and not self.include_depth)
+        return self.depth_source == "raycast" or (
+            self.depth_source == "auto" and not self.include_depth
+        )
 
 
 def paper_overrides() -> dict[str, Any]:
     """The paper's conditions: a flat horizontal plane, nominal hardware, no randomisation."""
-    return {"surface_kinds": ("plane",), "plane_tilt_deg": (0.0, 0.0), "roll_deg": (0.0, 0.0),
-            "anchor_jitter_m": 0.0, "randomise_noise": False, "servo_latency_s": (0.0, 0.0),
-            "servo_gain": (1.0, 1.0), "mount_error_deg": 0.0, "mount_error_m": 0.0}
+    return {
+        "surface_kinds": ("plane",),
+        "plane_tilt_deg": (0.0, 0.0),
+        "roll_deg": (0.0, 0.0),
+        "anchor_jitter_m": 0.0,
+        "randomise_noise": False,
+        "servo_latency_s": (0.0, 0.0),
+        "servo_gain": (1.0, 1.0),
+        "mount_error_deg": 0.0,
+        "mount_error_m": 0.0,
+    }
 
 
 def make_config(preset: str = "randomised", **options: Any) -> EnvConfig:

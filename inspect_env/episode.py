@@ -6,14 +6,16 @@ Draw order (so a scene is reproducible from the env's seed):
 3. initial error angle ~ U(initial_error_deg), about an axis in the tangent plane at P with
    azimuth ~ U(0, 2 pi); roll about the optical axis ~ U(roll_deg);
    the camera looks at P from ``standoff_m`` along its tilted optical axis;
-4. noise-term scales ~ U(0.5, 1.5) each (if ``randomise_noise``), servo latency ~
+4. the scales of the random error terms (axial, correlated, systematic, flying pixels, holes)
+   ~ U(0.5, 1.5) each, if ``randomise_noise`` (the depth unit and the range limits are
+   properties of the sensor mode, not of the unit, and stay fixed); servo latency ~
    U(servo_latency_s), servo gain ~ U(servo_gain); camera-mount error: rotation vector
    ~ N(0, (mount_error_deg / sqrt 3)^2 I), offset ~ N(0, (mount_error_m / sqrt 3)^2 I).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,8 +60,9 @@ def _perpendicular_axis(n: F, azimuth: float) -> F:
     return np.cos(azimuth) * a + np.sin(azimuth) * b
 
 
-def _camera_start(normal: F, anchor: F, error_rad: float, azimuth: float, roll: float,
-                  standoff: float) -> tuple[F, F]:
+def _camera_start(
+    normal: F, anchor: F, error_rad: float, azimuth: float, roll: float, standoff: float
+) -> tuple[F, F]:
     """Camera pose looking at ``anchor`` with its axis ``error_rad`` off ``-normal``."""
     axis = _perpendicular_axis(normal, azimuth)
     z = rotvec_to_matrix(axis * error_rad) @ (-normal)
@@ -72,10 +75,20 @@ def _camera_start(normal: F, anchor: F, error_rad: float, azimuth: float, roll: 
     return R, anchor - standoff * z
 
 
+RANDOMISED_NOISE_SCALES = (
+    "axial_scale",
+    "correlated_scale",
+    "systematic_scale",
+    "flying_scale",
+    "holes_scale",
+)
+
+
 def _noise(config: EnvConfig, rng: np.random.Generator) -> DepthNoiseConfig:
     base = NOISE_PRESETS[config.noise]
-    scales = {f.name: getattr(base, f.name) * float(rng.uniform(0.5, 1.5))
-              for f in fields(base) if f.name.endswith("_scale")}
+    scales = {
+        name: getattr(base, name) * float(rng.uniform(0.5, 1.5)) for name in RANDOMISED_NOISE_SCALES
+    }
     return replace(base, **scales) if config.randomise_noise else base
 
 
@@ -91,11 +104,26 @@ def sample_episode(config: EnvConfig, rng: np.random.Generator) -> Episode:
     error_deg = float(rng.uniform(*config.initial_error_deg))
     azimuth = float(rng.uniform(0.0, 2 * np.pi))
     roll = np.radians(float(rng.uniform(*config.roll_deg)))
-    R_wc, p_wc = _camera_start(normal, anchor, np.radians(error_deg), azimuth, roll, config.standoff_m)
+    R_wc, p_wc = _camera_start(
+        normal, anchor, np.radians(error_deg), azimuth, roll, config.standoff_m
+    )
     noise = _noise(config, rng)
     latency = float(rng.uniform(*config.servo_latency_s))
     gain = float(rng.uniform(*config.servo_gain))
     mount_rv = rng.normal(0.0, np.radians(config.mount_error_deg) / np.sqrt(3), 3)
     mount_dp = rng.normal(0.0, config.mount_error_m / np.sqrt(3), 3)
-    return Episode(surface, R_ws, p_ws, anchor, normal, R_wc, p_wc, error_deg, noise, latency,
-                   gain, mount_rv, mount_dp)
+    return Episode(
+        surface,
+        R_ws,
+        p_ws,
+        anchor,
+        normal,
+        R_wc,
+        p_wc,
+        error_deg,
+        noise,
+        latency,
+        gain,
+        mount_rv,
+        mount_dp,
+    )

@@ -12,9 +12,16 @@ from inspect_env.robot import RobotIndex
 F = NDArray[np.float64]
 
 
-def solve_ik(model: mujoco.MjModel, idx: RobotIndex, site_id: int, R_world_target: F,
-             p_world_target: F, q_seed: F, max_iters: int = 200, tol: float = 1e-6,
-             ) -> tuple[F, bool]:
+def solve_ik(
+    model: mujoco.MjModel,
+    idx: RobotIndex,
+    site_id: int,
+    R_world_target: F,
+    p_world_target: F,
+    q_seed: F,
+    max_iters: int = 200,
+    tol: float = 1e-6,
+) -> tuple[F, bool]:
     """Joint angles [rad] putting site ``site_id`` at the target pose, and whether it converged.
 
     Converged means position error < 0.1 mm and rotation error < 0.01 deg, within joint limits.

@@ -61,8 +61,10 @@ class ObservationConfig:
     depth_max_m: float = 0.6  # encodes [0, depth_max_m] into 1-255 (2.4 mm a level)
 
     def __post_init__(self) -> None:
-        require(len(self.depth_shape) == 2 and min(self.depth_shape) >= 36,
-                f"depth_shape must be (h, w) with both >= 36 (CNN minimum), got {self.depth_shape}")
+        require(
+            len(self.depth_shape) == 2 and min(self.depth_shape) >= 36,
+            f"depth_shape must be (h, w) with both >= 36 (CNN minimum), got {self.depth_shape}",
+        )
         require(self.depth_max_m > 0, f"depth_max_m must be > 0, got {self.depth_max_m}")
 
 

@@ -92,8 +92,9 @@ class Operator:
     def _humanise(self, v_xy: NDArray, roll: float, dt_s: float) -> tuple[NDArray, float]:
         cfg = self.config
         tau = 0.5
-        self._wander += (-self._wander * dt_s / tau
-                         + cfg.noise_mps * np.sqrt(2 * dt_s / tau) * self._rng.standard_normal(2))
+        self._wander += -self._wander * dt_s / tau + cfg.noise_mps * np.sqrt(
+            2 * dt_s / tau
+        ) * self._rng.standard_normal(2)
         if self._pause_left <= 0.0 and self._rng.random() < cfg.pause_rate_hz * dt_s:
             self._pause_left = self._rng.exponential(0.8)
         cmd = np.zeros(2) if self._pause_left > 0.0 else v_xy + self._wander

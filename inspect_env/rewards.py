@@ -12,8 +12,9 @@ from inspect_env.env_config import EnvConfig, RewardWeights
 MISSING_ERROR_DEG = 90.0  # alignment term when the optical axis misses the surface
 
 
-def reward_terms(info: dict[str, Any], action: np.ndarray, operator_cmd_cam: np.ndarray,
-                 cfg: EnvConfig) -> dict[str, float]:
+def reward_terms(
+    info: dict[str, Any], action: np.ndarray, operator_cmd_cam: np.ndarray, cfg: EnvConfig
+) -> dict[str, float]:
     """The unscaled reward terms of one step (names and units in ``RewardWeights``)."""
     err = info["error_deg"]
     standoff = info["standoff_m"]

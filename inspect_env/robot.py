@@ -58,14 +58,18 @@ class RobotIndex:
         def find(kind: mujoco.mjtObj, name: str) -> int:
             idx = mujoco.mj_name2id(model, kind, name)
             if idx < 0:
-                raise ModelError(f"model has no {kind.name.removeprefix('mjOBJ_').lower()} {name!r}")
+                raise ModelError(
+                    f"model has no {kind.name.removeprefix('mjOBJ_').lower()} {name!r}"
+                )
             return idx
 
         joints = [find(mujoco.mjtObj.mjOBJ_JOINT, j) for j in C.JOINT_NAMES]
         return cls(
             qpos_adr=np.array([model.jnt_qposadr[j] for j in joints]),
             dof_adr=np.array([model.jnt_dofadr[j] for j in joints]),
-            actuator_ids=np.array([find(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in C.ACTUATOR_NAMES]),
+            actuator_ids=np.array(
+                [find(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in C.ACTUATOR_NAMES]
+            ),
             velocity_actuator_ids=np.array(
                 [find(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in C.VELOCITY_ACTUATOR_NAMES]
             ),

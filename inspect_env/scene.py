@@ -29,8 +29,12 @@ from inspect_env.surfaces import (
 )
 
 F = NDArray[np.float64]
-SURFACE_GEOMS = {"plane": "surface_plane", "cyl_convex": "surface_cylinder",
-                 "sphere": "surface_sphere", "hfield": "surface_hfield"}
+SURFACE_GEOMS = {
+    "plane": "surface_plane",
+    "cyl_convex": "surface_cylinder",
+    "sphere": "surface_sphere",
+    "hfield": "surface_hfield",
+}
 HFIELD_NAME = "surface_hfield"
 VISIBLE_GROUP, HIDDEN_GROUP = 0, 5
 TABLE_TOP_Z_M = 0.0
@@ -43,22 +47,41 @@ def build_model(intrinsics: Intrinsics, model_path: str | Path | None = None) ->
     spec.visual.global_.offheight = max(480, intrinsics.height)
     spec.camera(C.CAMERA_NAME).fovy = fovy_deg(intrinsics)
     spec.worldbody.add_light(pos=[0, 0.5, 2.0], dir=[0, 0, -1], castshadow=False)
-    spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.5, 1.5, 0.1],
-                            pos=[0, 0, TABLE_TOP_Z_M - 0.002], rgba=[0.55, 0.5, 0.45, 1],
-                            contype=0, conaffinity=0)
+    spec.worldbody.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[1.5, 1.5, 0.1],
+        pos=[0, 0, TABLE_TOP_Z_M - 0.002],
+        rgba=[0.55, 0.5, 0.45, 1],
+        contype=0,
+        conaffinity=0,
+    )
     hfield = spec.add_hfield()
     hfield.name, hfield.nrow, hfield.ncol = HFIELD_NAME, HFIELD_N, HFIELD_N
     hfield.size = [HFIELD_HALF_EXTENT_M, HFIELD_HALF_EXTENT_M, 0.01, 0.005]
     hfield.userdata = [0.0] * (HFIELD_N * HFIELD_N)
     body = spec.worldbody.add_body(name=C.SURFACE_BODY, mocap=True, pos=[0, 0.6, 0.15])
     rgba = [0.75, 0.78, 0.82, 1]
-    body.add_geom(name=SURFACE_GEOMS["plane"], type=mujoco.mjtGeom.mjGEOM_BOX, rgba=rgba,
-                  size=[PLANE_HALF_EXTENT_M, PLANE_HALF_EXTENT_M, 0.01], pos=[0, 0, -0.01])
-    body.add_geom(name=SURFACE_GEOMS["cyl_convex"], type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                  size=[0.1, 0.25, 0], quat=[np.sqrt(0.5), np.sqrt(0.5), 0, 0], rgba=rgba)
-    body.add_geom(name=SURFACE_GEOMS["sphere"], type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                  size=[0.1, 0, 0], rgba=rgba)
-    hgeom = body.add_geom(name=SURFACE_GEOMS["hfield"], type=mujoco.mjtGeom.mjGEOM_HFIELD, rgba=rgba)
+    body.add_geom(
+        name=SURFACE_GEOMS["plane"],
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        rgba=rgba,
+        size=[PLANE_HALF_EXTENT_M, PLANE_HALF_EXTENT_M, 0.01],
+        pos=[0, 0, -0.01],
+    )
+    body.add_geom(
+        name=SURFACE_GEOMS["cyl_convex"],
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        size=[0.1, 0.25, 0],
+        quat=[np.sqrt(0.5), np.sqrt(0.5), 0, 0],
+        rgba=rgba,
+    )
+    body.add_geom(
+        name=SURFACE_GEOMS["sphere"], type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.1, 0, 0], rgba=rgba
+    )
+    hgeom = body.add_geom(
+        name=SURFACE_GEOMS["hfield"], type=mujoco.mjtGeom.mjGEOM_HFIELD, rgba=rgba
+    )
     hgeom.hfieldname = HFIELD_NAME
     model = spec.compile()
     set_depth_clip(model)
@@ -86,7 +109,10 @@ class SceneIndex:
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> SceneIndex:
-        geoms = {k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, v) for k, v in SURFACE_GEOMS.items()}
+        geoms = {
+            k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, v)
+            for k, v in SURFACE_GEOMS.items()
+        }
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, C.SURFACE_BODY)
         hf = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, HFIELD_NAME)
         return cls(geoms=geoms, mocap_id=int(model.body_mocapid[body]), hfield_id=hf)
@@ -119,12 +145,18 @@ def apply_surface(model: mujoco.MjModel, scene: SceneIndex, surface: Surface) ->
         z_min, z_range, data01 = hfield_grid(surface, HFIELD_N, HFIELD_HALF_EXTENT_M)
         hf = scene.hfield_id
         model.hfield_size[hf] = [HFIELD_HALF_EXTENT_M, HFIELD_HALF_EXTENT_M, z_range, 0.005]
-        model.hfield_data[model.hfield_adr[hf]: model.hfield_adr[hf] + HFIELD_N * HFIELD_N] = data01
+        model.hfield_data[model.hfield_adr[hf] : model.hfield_adr[hf] + HFIELD_N * HFIELD_N] = (
+            data01
+        )
         gid = scene.geoms["hfield"]
         model.geom_pos[gid] = [0, 0, z_min]
         base = 0.005
-        _set_bounds(model, gid, [0, 0, (z_range - base) / 2],
-                    [HFIELD_HALF_EXTENT_M, HFIELD_HALF_EXTENT_M, (z_range + base) / 2])
+        _set_bounds(
+            model,
+            gid,
+            [0, 0, (z_range - base) / 2],
+            [HFIELD_HALF_EXTENT_M, HFIELD_HALF_EXTENT_M, (z_range + base) / 2],
+        )
         return True
     return False
 
@@ -135,7 +167,9 @@ def surface_rotation(surface: Surface) -> F:
     return rotvec_to_matrix(surface.tilt_rotvec) @ rotvec_to_matrix([0.0, 0.0, yaw])
 
 
-def place_surface(data: mujoco.MjData, scene: SceneIndex, R_world_surface: F, p_world_surface: F) -> None:
+def place_surface(
+    data: mujoco.MjData, scene: SceneIndex, R_world_surface: F, p_world_surface: F
+) -> None:
     """Move the surface mocap body (takes effect at the next kinematics pass)."""
     data.mocap_pos[scene.mocap_id] = p_world_surface
     data.mocap_quat[scene.mocap_id] = matrix_to_quat(R_world_surface)

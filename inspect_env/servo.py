@@ -66,8 +66,13 @@ class ServoConfig:
         require(self.joint_accel_limit_radps2 > 0, "joint_accel_limit_radps2 must be > 0")
         require(0 < self.cond_slowdown < self.cond_stop, "need 0 < cond_slowdown < cond_stop")
         require(self.latency_s >= 0, f"latency_s must be >= 0, got {self.latency_s}")
-        require(0 < self.velocity_gain <= 2, f"velocity_gain must be in (0, 2], got {self.velocity_gain}")
-        require(self.ik_period_steps >= 1, f"ik_period_steps must be >= 1, got {self.ik_period_steps}")
+        require(
+            0 < self.velocity_gain <= 2,
+            f"velocity_gain must be in (0, 2], got {self.velocity_gain}",
+        )
+        require(
+            self.ik_period_steps >= 1, f"ik_period_steps must be >= 1, got {self.ik_period_steps}"
+        )
 
 
 def check_twist(twist: ArrayLike, name: str = "twist") -> F:
@@ -76,7 +81,9 @@ def check_twist(twist: ArrayLike, name: str = "twist") -> F:
     if arr.dtype.kind not in "fiu":
         raise ActionError(f"{name} must be numeric, got dtype {arr.dtype}")
     if arr.shape != (6,):
-        raise ActionError(f"{name} must have shape (6,) = (vx, vy, vz, wx, wy, wz), got {arr.shape}")
+        raise ActionError(
+            f"{name} must have shape (6,) = (vx, vy, vz, wx, wy, wz), got {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ActionError(f"{name} contains NaN or Inf: {arr.tolist()}")
     return arr.astype(float)
@@ -91,8 +98,13 @@ def _ramp(current: F, target: F, max_step: float) -> F:
 class SpeedLServo:
     """speedL in simulation: base-frame TCP twists in, joint velocity commands out."""
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, idx: RobotIndex,
-                 config: ServoConfig | None = None) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        idx: RobotIndex,
+        config: ServoConfig | None = None,
+    ) -> None:
         self.model, self.data, self.idx = model, data, idx
         self.config = config or ServoConfig()
         self._dt = float(model.opt.timestep)
@@ -196,7 +208,9 @@ class SpeedLServo:
         cond = s[0] / max(s[-1], 1e-12)
         scale = 1.0
         if cond > cfg.cond_slowdown and cond >= self._cond_prev:
-            scale = float(np.clip((cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slowdown), 0, 1))
+            scale = float(
+                np.clip((cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slowdown), 0, 1)
+            )
         self._cond_prev, self.last_cond, self.last_scale = cond, cond, scale
         self._inverse = (Vt.T * (scale * s / (s**2 + lam2))) @ U.T
 

@@ -23,8 +23,12 @@ F = NDArray[np.float64]
 class ArmSim:
     """A UR5e in MuJoCo driven through a speedL-like servo."""
 
-    def __init__(self, model: mujoco.MjModel | None = None, model_path: str | Path | None = None,
-                 servo_config: ServoConfig | None = None) -> None:
+    def __init__(
+        self,
+        model: mujoco.MjModel | None = None,
+        model_path: str | Path | None = None,
+        servo_config: ServoConfig | None = None,
+    ) -> None:
         self.model = model if model is not None else load_model(model_path)
         self.data = mujoco.MjData(self.model)
         self.idx = RobotIndex.of(self.model)

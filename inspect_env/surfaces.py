@@ -15,7 +15,8 @@ sphere         radius ~ logU(0.08, 0.5) m (convex)
 wavy           h = A sin(2 pi x / L + p1) sin(2 pi y / L + p2); A ~ U(0.5, 3) mm,
                L ~ U(0.10, 0.30) m, p1, p2 ~ U(0, 2 pi); tilt ~ U(0, 30 deg)
 freeform       h = kx x^2 / 2 + ky y^2 / 2 + kxy x y + 3 Gaussian bumps; kx, ky, kxy ~ U(-1.5, 1.5)
-               1/m; bump amplitude ~ U(-4, 4) mm, sigma ~ U(0.04, 0.10) m, centre ~ U(-0.15, 0.15)^2 m;
+               1/m; bump amplitude ~ U(-4, 4) mm, sigma ~ U(0.04, 0.10) m,
+               centre ~ U(-0.15, 0.15)^2 m;
                tilt ~ U(0, 30 deg)
 ============== ===================================================================================
 The plane's tilt range is the scene's ``plane_tilt_deg`` (0-60 deg in the randomised preset).
@@ -32,7 +33,14 @@ from inspect_env.errors import ConfigError
 
 F = NDArray[np.float64]
 
-SURFACE_KINDS: tuple[str, ...] = ("plane", "cyl_convex", "cyl_concave", "sphere", "wavy", "freeform")
+SURFACE_KINDS: tuple[str, ...] = (
+    "plane",
+    "cyl_convex",
+    "cyl_concave",
+    "sphere",
+    "wavy",
+    "freeform",
+)
 HFIELD_KINDS = ("cyl_concave", "wavy", "freeform")
 HFIELD_HALF_EXTENT_M = 0.22
 HFIELD_N = 96  # rows = cols; 4.6 mm grid over 0.44 m
@@ -45,11 +53,17 @@ class Surface:
 
     kind: str
     params: dict[str, float] = field(default_factory=dict)
-    tilt_rotvec: tuple[float, float, float] = (0.0, 0.0, 0.0)  # R_world_surface as a rotation vector
+    tilt_rotvec: tuple[float, float, float] = (
+        0.0,
+        0.0,
+        0.0,
+    )  # R_world_surface as a rotation vector
 
     def __post_init__(self) -> None:
         if self.kind not in SURFACE_KINDS:
-            raise ConfigError(f"unknown surface kind {self.kind!r}; valid: {', '.join(SURFACE_KINDS)}")
+            raise ConfigError(
+                f"unknown surface kind {self.kind!r}; valid: {', '.join(SURFACE_KINDS)}"
+            )
 
 
 def height(surface: Surface, x: F, y: F) -> F:
@@ -80,8 +94,10 @@ def _height_gradient(surface: Surface, x: float, y: float) -> tuple[float, float
     if surface.kind == "wavy":
         k = 2 * np.pi / p["wavelength"]
         a = p["amplitude"]
-        return (a * k * np.cos(k * x + p["phase_x"]) * np.sin(k * y + p["phase_y"]),
-                a * k * np.sin(k * x + p["phase_x"]) * np.cos(k * y + p["phase_y"]))
+        return (
+            a * k * np.cos(k * x + p["phase_x"]) * np.sin(k * y + p["phase_y"]),
+            a * k * np.sin(k * x + p["phase_x"]) * np.cos(k * y + p["phase_y"]),
+        )
     gx, gy = p["kx"] * x + p["kxy"] * y, p["ky"] * y + p["kxy"] * x
     for i in range(3):
         dx, dy, s = x - p[f"bump{i}_x"], y - p[f"bump{i}_y"], p[f"bump{i}_s"]
@@ -123,7 +139,9 @@ def _yaw(rng: np.random.Generator) -> float:
     return float(rng.uniform(0.0, 2 * np.pi))
 
 
-def sample_surface(kind: str, rng: np.random.Generator, plane_tilt_deg: tuple[float, float]) -> Surface:
+def sample_surface(
+    kind: str, rng: np.random.Generator, plane_tilt_deg: tuple[float, float]
+) -> Surface:
     """Draw one surface of ``kind`` from the distributions in the module docstring."""
     if kind == "plane":
         lo, hi = plane_tilt_deg
@@ -136,21 +154,32 @@ def sample_surface(kind: str, rng: np.random.Generator, plane_tilt_deg: tuple[fl
     if kind == "sphere":
         return Surface(kind, {"radius": float(np.exp(rng.uniform(np.log(0.08), np.log(0.5))))})
     if kind == "wavy":
-        params = {"amplitude": rng.uniform(0.5e-3, 3e-3), "wavelength": rng.uniform(0.10, 0.30),
-                  "phase_x": rng.uniform(0, 2 * np.pi), "phase_y": rng.uniform(0, 2 * np.pi)}
+        params = {
+            "amplitude": rng.uniform(0.5e-3, 3e-3),
+            "wavelength": rng.uniform(0.10, 0.30),
+            "phase_x": rng.uniform(0, 2 * np.pi),
+            "phase_y": rng.uniform(0, 2 * np.pi),
+        }
         return Surface(kind, {k: float(v) for k, v in params.items()}, _tilt(rng, 30.0))
     if kind == "freeform":
-        params = {"kx": rng.uniform(-1.5, 1.5), "ky": rng.uniform(-1.5, 1.5),
-                  "kxy": rng.uniform(-1.5, 1.5)}
+        params = {
+            "kx": rng.uniform(-1.5, 1.5),
+            "ky": rng.uniform(-1.5, 1.5),
+            "kxy": rng.uniform(-1.5, 1.5),
+        }
         for i in range(3):
-            params |= {f"bump{i}_a": rng.uniform(-4e-3, 4e-3), f"bump{i}_s": rng.uniform(0.04, 0.10),
-                       f"bump{i}_x": rng.uniform(-0.15, 0.15), f"bump{i}_y": rng.uniform(-0.15, 0.15)}
+            params |= {
+                f"bump{i}_a": rng.uniform(-4e-3, 4e-3),
+                f"bump{i}_s": rng.uniform(0.04, 0.10),
+                f"bump{i}_x": rng.uniform(-0.15, 0.15),
+                f"bump{i}_y": rng.uniform(-0.15, 0.15),
+            }
         return Surface(kind, {k: float(v) for k, v in params.items()}, _tilt(rng, 30.0))
     raise ConfigError(f"unknown surface kind {kind!r}; valid: {', '.join(SURFACE_KINDS)}")
 
 
 def hfield_grid(surface: Surface, n: int = HFIELD_N, half_extent_m: float = HFIELD_HALF_EXTENT_M):
-    """Heights on the n x n grid MuJoCo's hfield uses (row = y, col = x): (z_min, z_range, data01)."""
+    """Heights on MuJoCo's n x n hfield grid (row = y, col = x): (z_min, z_range, data01)."""
     xs = np.linspace(-half_extent_m, half_extent_m, n)
     X, Y = np.meshgrid(xs, xs)
     Z = height(surface, X, Y)

@@ -1,4 +1,4 @@
-"""An external RGB view for ``render_mode="rgb_array"``: the arm, the surface, the camera frustum."""
+"""External RGB view for ``render_mode="rgb_array"``: the arm, the surface, the D405 frustum."""
 
 from __future__ import annotations
 

@@ -14,7 +14,8 @@ integrator actuator whose activation is the joint setpoint, and a velocity actua
 ``ctrl`` = the commanded joint velocity [rad/s] (what the speedL servo computes), so the torque
 is ``kp (q_setpoint - q) + kv (qd_cmd - qd)``: a stiff PD with velocity feed-forward, which
 tracks a velocity command without the lag a plain PD would have; the joint's
-``actuatorfrcrange`` clamps the sum to the UR torque limits. Gravity is compensated (``gravcomp``), as the
+``actuatorfrcrange`` clamps the sum to the UR torque limits. Gravity is compensated
+(``gravcomp``), as the
 UR controller does with its model-based feed-forward, so a zero command holds without sag.
 Reflected rotor inertia is modelled as joint armature. Gains give a joint bandwidth of about
 30-45 rad/s (a few Hz, far above the 30-90 Hz-sampled outer loop's 0.3-1 rad/s dynamics) with
@@ -35,8 +36,14 @@ ARMATURE = (1.0, 1.0, 1.0, 0.2, 0.2, 0.2)
 KP_NM_PER_RAD = (2000.0, 2000.0, 2000.0, 1000.0, 1000.0, 1000.0)
 KV_NMS_PER_RAD = (200.0, 200.0, 200.0, 30.0, 30.0, 30.0)
 LINK_RADIUS_M = (0.06, 0.06, 0.05, 0.045, 0.045, 0.045)
-LINK_NAMES = ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link",
-              "wrist_2_link", "wrist_3_link")
+LINK_NAMES = (
+    "shoulder_link",
+    "upper_arm_link",
+    "forearm_link",
+    "wrist_1_link",
+    "wrist_2_link",
+    "wrist_3_link",
+)
 D405_HALF_SIZE_M = (0.021, 0.021, 0.0115)  # 42 x 42 x 23 mm housing
 
 
@@ -57,23 +64,27 @@ def _inertia(mass: float, length: float, radius: float) -> np.ndarray:
 
 def _link_xml(i: int, indent: str) -> list[str]:
     a, d, alpha = C.UR5E_DH_A[i], C.UR5E_DH_D[i], C.UR5E_DH_ALPHA[i]
-    rot = np.array([[1, 0, 0], [0, math.cos(alpha), -math.sin(alpha)],
-                    [0, math.sin(alpha), math.cos(alpha)]])
+    rot = np.array(
+        [[1, 0, 0], [0, math.cos(alpha), -math.sin(alpha)], [0, math.sin(alpha), math.cos(alpha)]]
+    )
     com = np.array([a, 0.0, d]) + rot @ C.UR5E_LINK_COM_M[i]
     length = max(abs(a), abs(d), 0.1)
     inertia = _inertia(C.UR5E_LINK_MASS_KG[i], length, LINK_RADIUS_M[i])
     lo, hi = C.JOINT_RANGE_RAD[i]
     r = LINK_RADIUS_M[i]
+    tau = C.JOINT_TORQUE_LIMIT_NM[i]
     lines = [
         f'{indent}<joint name="{C.JOINT_NAMES[i]}" axis="0 0 1" range="{_f([lo, hi])}" '
-        f'armature="{ARMATURE[i]:g}" actuatorfrcrange="{_f([-C.JOINT_TORQUE_LIMIT_NM[i], C.JOINT_TORQUE_LIMIT_NM[i]])}"/>',
+        f'armature="{ARMATURE[i]:g}" actuatorfrcrange="{_f([-tau, tau])}"/>',
         f'{indent}<inertial pos="{_f(com)}" mass="{C.UR5E_LINK_MASS_KG[i]:g}" '
         f'diaginertia="{_f(inertia)}"/>',
         f'{indent}<geom class="link" type="cylinder" size="{r:g} {0.6 * r:g}"/>',
     ]
     if abs(a) > 1e-9 or abs(d) > 1e-9:  # a capsule from the joint to the next DH origin
-        lines.append(f'{indent}<geom class="link" type="capsule" size="{0.8 * r:g}" '
-                     f'fromto="0 0 0 {_f([a, 0.0, d])}"/>')
+        lines.append(
+            f'{indent}<geom class="link" type="capsule" size="{0.8 * r:g}" '
+            f'fromto="0 0 0 {_f([a, 0.0, d])}"/>'
+        )
     return lines
 
 
@@ -121,9 +132,14 @@ def generate() -> str:
             f'kv="{KV_NMS_PER_RAD[i]:g}" ctrlrange="{_f([-v, v])}"/>'
         )
     home = _f(C.UR5E_HOME_Q)
-    out += ["  </actuator>", "  <keyframe>",
-            f'    <key name="{C.KEYFRAME_HOME}" qpos="{home}" act="{home}"/>',
-            "  </keyframe>", "</mujoco>", ""]
+    out += [
+        "  </actuator>",
+        "  <keyframe>",
+        f'    <key name="{C.KEYFRAME_HOME}" qpos="{home}" act="{home}"/>',
+        "  </keyframe>",
+        "</mujoco>",
+        "",
+    ]
     return "\n".join(out)
 
 

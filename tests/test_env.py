@@ -76,9 +76,15 @@ def test_ground_truth_stays_out_of_the_observation(lite):
     assert not any("true" in k for k in obs)
 
 
-@pytest.mark.parametrize("bad, match", [
-    (np.zeros(5, np.float32), "shape"), (np.array([np.nan] * 6), "NaN"),
-    (np.array([np.inf, 0, 0, 0, 0, 0]), "Inf"), (np.array(["x"] * 6), "numeric")])
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        (np.zeros(5, np.float32), "shape"),
+        (np.array([np.nan] * 6), "NaN"),
+        (np.array([np.inf, 0, 0, 0, 0, 0]), "Inf"),
+        (np.array(["x"] * 6), "numeric"),
+    ],
+)
 def test_bad_action_raises_and_takes_no_step(lite, bad, match):
     lite.reset(seed=5)
     t0 = lite.sim.time_s

@@ -27,8 +27,11 @@ def test_rotvec_matrix_round_trip(axis, angle):
 def test_rotvec_near_pi_is_stable():
     for axis in (np.array([1.0, 2.0, -0.5]), np.array([0.0, 0.0, 1.0])):
         rv = axis / np.linalg.norm(axis) * (np.pi - 1e-7)
-        np.testing.assert_allclose(fr.rotvec_to_matrix(fr.matrix_to_rotvec(fr.rotvec_to_matrix(rv))),
-                                   fr.rotvec_to_matrix(rv), atol=1e-6)
+        np.testing.assert_allclose(
+            fr.rotvec_to_matrix(fr.matrix_to_rotvec(fr.rotvec_to_matrix(rv))),
+            fr.rotvec_to_matrix(rv),
+            atol=1e-6,
+        )
 
 
 @settings(max_examples=100, deadline=None)
@@ -41,7 +44,9 @@ def test_quaternion_round_trip(axis, angle):
 def test_pose_transform_round_trip_and_inverse():
     rng = np.random.default_rng(0)
     for _ in range(50):
-        pose = np.concatenate([rng.uniform(-1, 1, 3), _rotvec(rng.normal(size=3), rng.uniform(0, 3))])
+        pose = np.concatenate(
+            [rng.uniform(-1, 1, 3), _rotvec(rng.normal(size=3), rng.uniform(0, 3))]
+        )
         T = fr.pose_to_T(pose)
         np.testing.assert_allclose(fr.T_to_pose(T), pose, atol=1e-9)
         np.testing.assert_allclose(T @ fr.invert_T(T), np.eye(4), atol=1e-12)

@@ -2,11 +2,11 @@
 
 import mujoco
 import numpy as np
+from inspect_env.models import generate_ur5e
 
 from inspect_env import constants as C
 from inspect_env.frames import angle_between_deg, invert_T, matrix_to_rotvec
 from inspect_env.kinematics import fk_flange
-from inspect_env.models import generate_ur5e
 from inspect_env.robot import (
     RobotIndex,
     T_base_site,
@@ -46,7 +46,8 @@ def test_home_keyframe_and_camera_mount():
     mujoco.mj_forward(model, data)
     np.testing.assert_allclose(data.qpos[idx.qpos_adr], C.UR5E_HOME_Q)
     T_flange_cam = invert_T(T_base_site(data, idx, idx.site_flange)) @ T_base_site(
-        data, idx, idx.site_camera)
+        data, idx, idx.site_camera
+    )
     np.testing.assert_allclose(T_flange_cam[:3, 3], C.P_FLANGE_CAM_M, atol=1e-9)
     np.testing.assert_allclose(T_flange_cam[:3, :3], np.eye(3), atol=1e-9)
     # The MuJoCo camera looks along the optical axis (site z) with its y opposite to site y.

@@ -1,6 +1,5 @@
 """Scene editing: every surface kind is where the episode put it, for rays and rendering."""
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -22,8 +21,13 @@ def test_optical_axis_hits_the_drawn_surface_at_the_standoff(kind):
 
 @pytest.mark.parametrize("kind", ["sphere", "wavy", "cyl_convex"])
 def test_render_sees_the_surface_at_the_standoff(kind):
-    env = InspectSurfaceEnv(preset="paper", include_depth=False, surface_kinds=(kind,),
-                            initial_error_deg=(0.0, 0.0), mount_error_deg=0.0)
+    env = InspectSurfaceEnv(
+        preset="paper",
+        include_depth=False,
+        surface_kinds=(kind,),
+        initial_error_deg=(0.0, 0.0),
+        mount_error_deg=0.0,
+    )
     env.reset(seed=1)
     renderer = DepthRenderer(env.model, Intrinsics.d405())
     depth = renderer.render(env.data)
@@ -32,8 +36,13 @@ def test_render_sees_the_surface_at_the_standoff(kind):
 
 
 def test_env_renderer_follows_height_field_changes():
-    env = InspectSurfaceEnv(preset="paper", include_depth=True, surface_kinds=("wavy", "cyl_concave"),
-                            noise="ideal", render_mode="depth_array")
+    env = InspectSurfaceEnv(
+        preset="paper",
+        include_depth=True,
+        surface_kinds=("wavy", "cyl_concave"),
+        noise="ideal",
+        render_mode="depth_array",
+    )
     for seed in range(4):
         env.reset(seed=seed)
         depth = env.render()
@@ -52,7 +61,8 @@ def test_mount_error_moves_the_true_camera_and_the_rendered_one_alike():
         R_site = env.data.site_xmat[idx.site_camera].reshape(3, 3)
         R_cam = env.data.cam_xmat[idx.camera_id].reshape(3, 3)
         np.testing.assert_allclose(R_site @ R_OPT_MJCAM, R_cam, atol=1e-9)
-        np.testing.assert_allclose(env.data.site_xpos[idx.site_camera],
-                                   env.data.cam_xpos[idx.camera_id], atol=1e-12)
+        np.testing.assert_allclose(
+            env.data.site_xpos[idx.site_camera], env.data.cam_xpos[idx.camera_id], atol=1e-12
+        )
         R_flange = env.data.site_xmat[idx.site_flange].reshape(3, 3)
         assert np.degrees(np.arccos(np.clip((np.trace(R_flange.T @ R_site) - 1) / 2, -1, 1))) > 0.1

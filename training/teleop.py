@@ -28,9 +28,18 @@ from training.scenarios import get_scenario
 
 KEY_SPACE, KEY_BACKSPACE = 32, 259
 # key -> (twist index, sign): twist = (vx, vy, vz, wx, wy, wz), camera frame
-KEYMAP = {ord("A"): (0, -1), ord("D"): (0, 1), ord("W"): (1, -1), ord("S"): (1, 1),
-          ord("I"): (3, 1), ord("K"): (3, -1), ord("J"): (4, -1), ord("L"): (4, 1),
-          ord("Q"): (5, -1), ord("E"): (5, 1)}
+KEYMAP = {
+    ord("A"): (0, -1),
+    ord("D"): (0, 1),
+    ord("W"): (1, -1),
+    ord("S"): (1, 1),
+    ord("I"): (3, 1),
+    ord("K"): (3, -1),
+    ord("J"): (4, -1),
+    ord("L"): (4, 1),
+    ord("Q"): (5, -1),
+    ord("E"): (5, 1),
+}
 TILT_AXES = (3, 4)
 
 
@@ -47,8 +56,9 @@ class TeleopConfig:
 class TeleopSession:
     """Keyboard -> camera twist on ``InspectSurfaceEnv``; records one time per trial."""
 
-    def __init__(self, assist: bool, noise: str = "d405", seed: int = 0,
-                 config: TeleopConfig | None = None) -> None:
+    def __init__(
+        self, assist: bool, noise: str = "d405", seed: int = 0, config: TeleopConfig | None = None
+    ) -> None:
         from inspect_env.env import InspectSurfaceEnv
 
         self.scenario = get_scenario("human-30")
@@ -116,8 +126,11 @@ def append_times(path: Path, times_s: list[float]) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="inspect-env teleop", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="inspect-env teleop",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--assist", action="store_true", help="admittance controller aligns")
     parser.add_argument("--trials", type=int, default=10)
     parser.add_argument("--out", type=Path, default=Path("teleop_trials.csv"))
@@ -127,13 +140,17 @@ def main(argv: list[str] | None = None) -> int:
 
     session = TeleopSession(args.assist, seed=args.seed)
     try:
-        with mujoco.viewer.launch_passive(session.env.model, session.env.data,
-                                          key_callback=session.on_key) as viewer:
+        with mujoco.viewer.launch_passive(
+            session.env.model, session.env.data, key_callback=session.on_key
+        ) as viewer:
             while viewer.is_running() and len(session.times_s) < args.trials:
                 t = time.perf_counter()
                 info = session.step()
                 viewer.sync()
-                print(f"\rtrial {len(session.times_s) + 1}: error {info['error_deg']:5.1f} deg", end="")
+                print(
+                    f"\rtrial {len(session.times_s) + 1}: error {info['error_deg']:5.1f} deg",
+                    end="",
+                )
                 time.sleep(max(0.0, session.env.cfg.ctrl_dt_s - (time.perf_counter() - t)))
     except RuntimeError as exc:  # no display: say so instead of a GLFW traceback
         print(f"inspect-env teleop needs a display for the MuJoCo viewer: {exc}")
