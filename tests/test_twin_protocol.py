@@ -332,9 +332,16 @@ def test_server_rtde_setup_numbers_recipes_and_streams_at_the_asked_rate() -> No
         assert c.request(ord("S")) == (ord("S"), b"\x01")
         recipe = rp.Recipe(1, ("timestamp", "runtime_state"), ("DOUBLE", "UINT32"))
         stamps = [recipe.decode(c.read()[1])["timestamp"] for _ in range(10)]
-        np.testing.assert_allclose(np.diff(stamps), 0.008, atol=1e-9)  # 125 Hz of a 500 Hz clock
+        # 125 Hz of a 500 Hz clock: every gap is whole 8 ms periods (a host stall may skip one)
+        periods = np.diff(stamps) / 0.008
+        np.testing.assert_allclose(periods, np.round(periods), atol=1e-6)
+        assert np.median(periods) == pytest.approx(1.0) and np.all(periods >= 1)
         c.sock.sendall(rp.encode_package(ord("U"), b"\x02" + struct.pack(">id", 35, 4.0)))
-        time.sleep(0.05)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            if twin.controller.output_values()["input_double_register_0"] == 4.0:
+                break
+            time.sleep(0.005)
         assert twin.controller.output_values()["input_double_register_0"] == 4.0
         c.sock.close()
 

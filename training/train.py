@@ -402,6 +402,17 @@ def build_parser() -> argparse.ArgumentParser:
     add("--learning-starts", type=int, default=500)
     add("--ent-coef", default="auto_0.02", help="SAC entropy coefficient ('auto_<init>' tunes)")
     add("--burn-in", type=int, default=6_000, help="SAC: env steps with the actor held fixed")
+    add(
+        "--bc-teacher",
+        type=_reward_item,
+        nargs="*",
+        default=[],
+        metavar="KEY=V",
+        help="behaviour-cloning teacher: AdmittanceConfig fields, e.g. theta_max_deg=6 s=0.95",
+    )
+    add("--bc-episodes", type=int, default=0, help="teacher episodes (0: no warm start)")
+    add("--bc-noise", type=float, default=0.05, help="residual noise while collecting [-]")
+    add("--bc-iterations", type=int, default=3000, help="Adam steps of 256 samples")
     add("--init-log-std", type=float, default=-2.0, help="SAC initial log std (pre-tanh)")
     add("--gradient-steps", type=int, default=1, help="SAC updates per vector step")
     add("--ppo-steps", type=int, default=2048, help="PPO rollout length (all envs)")
@@ -425,12 +436,72 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
             raise ConfigError(f"--config: unknown options {bad}; valid: {', '.join(sorted(valid))}")
         parser.set_defaults(**data)
     args = parser.parse_args(argv)
-    args.reward = dict(args.reward) if isinstance(args.reward, list) else dict(args.reward)
+    args.reward = dict(args.reward)
+    args.bc_teacher = dict(args.bc_teacher)
     if args.n_envs < 1 or args.timesteps < 1:
         raise ConfigError("--n-envs and --timesteps must be >= 1")
     residual_config(args)  # validate early
     from_mapping(RewardWeights, args.reward)
+    teacher_config(args)
     return args
+
+
+# --- behaviour-cloning warm start --------------------------------------------------------------
+def teacher_config(args: argparse.Namespace) -> AdmittanceConfig:
+    """The ``--bc-teacher`` admittance law (``AdmittanceConfig`` fields on the nominal one)."""
+    return from_mapping(AdmittanceConfig, asdict(AdmittanceConfig()), **args.bc_teacher)
+
+
+def collect_teacher_data(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Residual observations and the residual labels ``(a_teacher - a_base) / scale`` (clipped
+    to the bound) over ``--bc-episodes`` training-seed episodes, the teacher's action executed
+    with N(0, ``--bc-noise``) added to the residual (visits the states the student will drift to).
+    """
+    cfg = residual_config(args)
+    env = ResidualWrapper(InspectSurfaceEnv(**env_kwargs(args, training=True)), cfg)
+    teacher = AdmittancePolicy(teacher_config(args), env.unwrapped.cfg.ctrl_dt_s)
+    steps, rng = (
+        int(round(args.episode_s / env.unwrapped.cfg.ctrl_dt_s)),
+        np.random.default_rng(args.seed),
+    )
+    obs_rows: list[dict] = []
+    labels = []
+    for i in range(args.bc_episodes):
+        if args.seed + i >= args.eval_seed:
+            raise ConfigError("--bc-episodes would reach the evaluation seeds")
+        obs, _ = env.reset(seed=args.seed + i)
+        teacher.reset()
+        for _ in range(steps):
+            r = np.clip((teacher.act(obs) - obs["base_action"]) / cfg.scale, -cfg.bound, cfg.bound)
+            obs_rows.append(obs)
+            labels.append(r)
+            obs, _, terminated, _, _ = env.step(r + rng.normal(0.0, args.bc_noise, 6))
+            if terminated:
+                break
+    env.close()
+    stacked = {k: np.stack([o[k] for o in obs_rows]) for k in obs_rows[0]}
+    return stacked, np.asarray(labels, np.float32)
+
+
+def behaviour_clone(model: Any, args: argparse.Namespace) -> float:
+    """Fit the SAC actor's deterministic action to the teacher's residual (MSE, Adam); returns
+    the final loss [action units^2, in the actor's [-1, 1] space]."""
+    import torch
+
+    obs, labels = collect_teacher_data(args)
+    target = torch.as_tensor(np.clip(labels / args.bound, -0.97, 0.97))
+    obs_t = {k: torch.as_tensor(v) for k, v in obs.items()}
+    opt = torch.optim.Adam(model.actor.parameters(), lr=1e-3)
+    gen = torch.Generator().manual_seed(args.seed)
+    loss = torch.zeros(())
+    for _ in range(args.bc_iterations):
+        idx = torch.randint(0, target.shape[0], (256,), generator=gen)
+        pred = model.actor({k: v[idx] for k, v in obs_t.items()}, deterministic=True)
+        loss = torch.mean((pred - target[idx]) ** 2)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return float(loss)
 
 
 def train(args: argparse.Namespace, argv: list[str]) -> Path:
@@ -447,6 +518,8 @@ def train(args: argparse.Namespace, argv: list[str]) -> Path:
     t0 = time.time()
     try:
         model = build_model(args, venv, out)
+        if args.bc_episodes > 0:
+            run_config["bc_final_loss"] = behaviour_clone(model, args)
         model.learn(
             args.timesteps, callback=_callbacks(args, out, run_config), tb_log_name=args.name
         )

@@ -73,17 +73,7 @@ class RealInspectEnv(gym.Env):
         self._frame = self.camera.frame()
         self._reading = self.arm.read()
         self._operator_cmd = self.operator.command()
-        f, r = self._frame, self._reading
-        depth = f.depth_m if self.obs_cfg.include_depth else None
-        return build_observation(
-            self.obs_cfg,
-            f.estimate,
-            r.tcp_pose_base,
-            r.tcp_twist_base,
-            self._operator_cmd,
-            self._prev_action,
-            depth,
-        )
+        return self._last_obs()
 
     def cycle_info(self) -> dict[str, Any]:
         f, r = self._frame, self._reading

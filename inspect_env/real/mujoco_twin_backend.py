@@ -25,7 +25,7 @@ from inspect_env.config import require
 from inspect_env.env import InspectSurfaceEnv
 from inspect_env.errors import ActionError
 from inspect_env.frames import pose_to_T
-from inspect_env.real.twin.backend import SafetyMode, TwinBackend, TwinState
+from inspect_env.real.twin.backend import SafetyMode, TwinBackend, TwinState, positive
 from inspect_env.servo import check_twist
 
 
@@ -100,10 +100,10 @@ class MujocoTwinBackend(TwinBackend):
         twist = check_twist(twist_base, "twist_base")
         if self._safety != SafetyMode.NORMAL:
             return  # a stopped arm ignores motion until the stop is cleared
-        self.sim.servo.speed_l(twist, _positive(accel, "accel"))
+        self.sim.servo.speed_l(twist, positive(accel, "accel"))
 
     def speed_stop(self, decel: float) -> None:
-        self.sim.servo.speed_stop(_positive(decel, "decel"))
+        self.sim.servo.speed_stop(positive(decel, "decel"))
 
     def set_tcp(self, pose_flange_tcp: ArrayLike) -> None:
         pose = check_twist(pose_flange_tcp, "pose_flange_tcp")
@@ -136,9 +136,3 @@ class MujocoTwinBackend(TwinBackend):
             safety_mode=self._safety,
         )
 
-
-def _positive(value: float, what: str) -> float:
-    v = float(value)
-    if not np.isfinite(v) or v <= 0:
-        raise ActionError(f"{what} must be a finite number > 0, got {value!r}")
-    return v

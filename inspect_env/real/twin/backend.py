@@ -211,10 +211,10 @@ class KinematicTwinBackend(TwinBackend):
         target = _vec6(twist_base, "twist_base")
         if self._safety != SafetyMode.NORMAL:
             return  # a stopped arm ignores motion until the stop is cleared
-        self._target, self._accel = target, _positive(accel, "accel")
+        self._target, self._accel = target, positive(accel, "accel")
 
     def speed_stop(self, decel: float) -> None:
-        self._target, self._accel = np.zeros(6), _positive(decel, "decel")
+        self._target, self._accel = np.zeros(6), positive(decel, "decel")
 
     def set_tcp(self, pose_flange_tcp: ArrayLike) -> None:
         new_offset = _vec6(pose_flange_tcp, "pose_flange_tcp")
@@ -248,7 +248,8 @@ class KinematicTwinBackend(TwinBackend):
         )
 
 
-def _positive(value: float, what: str) -> float:
+def positive(value: float, what: str) -> float:
+    """``value`` as a float if finite and > 0, else ``ActionError`` naming ``what``."""
     v = float(value)
     if not np.isfinite(v) or v <= 0:
         raise ActionError(f"{what} must be a finite number > 0, got {value!r}")
