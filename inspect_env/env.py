@@ -47,6 +47,7 @@ from inspect_env.frames import (
     rotate_twist,
     rotvec_to_matrix,
 )
+from inspect_env.fusion import NormalFusion
 from inspect_env.ik import solve_ik
 from inspect_env.observation import ObservationConfig, build_observation, observation_space
 from inspect_env.operators import Operator
@@ -59,6 +60,9 @@ from inspect_env.servo import ServoConfig
 from inspect_env.sim import ArmSim
 from inspect_env.surfaces import normal_local
 
+# A captured frame: its estimate, (image env) the noisy depth [m], the TCP pose and time of
+# the capture (what the fused estimator needs to place it in the base frame).
+Frame = tuple[NormalEstimate, NDArray | None, NDArray, float]
 ACTION_SCALE = np.array([C.ACTION_LINEAR_SCALE_MPS] * 3 + [C.ACTION_ANGULAR_SCALE_RADPS] * 3)
 MAX_RESET_TRIES = 30
 
@@ -101,6 +105,7 @@ class InspectSurfaceEnv(gym.Env):
         self._raycaster = RoiRaycaster(self.model, self.intrinsics, self.perception_cfg)
         self._rgb: Any = None
         self.operator = Operator(self.cfg.operator)
+        self._fusion = NormalFusion() if self.cfg.estimator == "fused" else None
         self._step_index = 0
 
     # --- episode -----------------------------------------------------------------------------
@@ -124,9 +129,11 @@ class InspectSurfaceEnv(gym.Env):
         self._prev_action = np.zeros(6)
         self._step_index = 0
         self._lost_s = 0.0
+        if self._fusion is not None:
+            self._fusion.reset()
         first = self._perceive()
         n = self.cfg.perception_latency_frames + 1
-        self._frames: deque[tuple[NormalEstimate, NDArray | None]] = deque([first] * n, maxlen=n)
+        self._frames: deque[Frame] = deque([first] * n, maxlen=n)
         info = self._truth()
         info["initial_error_deg"] = episode.initial_error_deg
         return self._observation(), info
@@ -226,8 +233,8 @@ class InspectSurfaceEnv(gym.Env):
         return int(round((k + 1) * dt) - round(k * dt))
 
     # --- perception and observation ----------------------------------------------------------
-    def _perceive(self) -> tuple[NormalEstimate, NDArray | None]:
-        """Capture a frame now; returns its estimate and (image env) the noisy depth [m]."""
+    def _perceive(self) -> Frame:
+        """Capture a frame now (see ``Frame``)."""
         if self.cfg.uses_raycast:
             depth, intr = (
                 self._raycaster.capture(self.data, self.sim.idx.site_camera),
@@ -245,10 +252,14 @@ class InspectSurfaceEnv(gym.Env):
         noisy = apply_depth_noise(
             depth, intr, self.episode.noise, self.np_random, self._noise_state
         )
-        return estimate_normal(noisy, intr, cfg), (noisy if self.cfg.include_depth else None)
+        depth_out = noisy if self.cfg.include_depth else None
+        return estimate_normal(noisy, intr, cfg), depth_out, self.sim.T_base_tcp(), self.sim.time_s
 
     def _observation(self) -> dict[str, NDArray]:
-        est, depth = self._frames[0]  # the frame delivered now: perception_latency_frames old
+        est, depth, T_cap, t_cap = self._frames[0]  # delivered now: latency frames old
+        if self._fusion is not None:  # fused at its capture pose, mapped to the pose now
+            fused = self._fusion.update(est, T_cap, t_cap)
+            est = fused.in_camera(self.sim.T_base_tcp(), self.sim.time_s)
         return build_observation(
             self.obs_cfg,
             est,

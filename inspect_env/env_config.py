@@ -58,6 +58,7 @@ class EnvConfig:
     v_max_mps: float = 0.1  # camera speed limit of the task (speed_violation term)
     include_depth: bool = True
     depth_source: str = "auto"  # "render" | "raycast" (ROI only, fast) | "auto"
+    estimator: str = "raw"  # "raw" per-frame estimates | "fused" (inspect_env.fusion)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     lost_view_timeout_s: float = 1.0
     terminate_on_lost_view: bool = True
@@ -75,6 +76,7 @@ class EnvConfig:
             self.ctrl_hz in CTRL_RATES_HZ, f"ctrl_hz must be one of {CTRL_RATES_HZ} (D405 rates)"
         )
         require(self.noise in NOISE_PRESETS, f"noise must be one of {tuple(NOISE_PRESETS)}")
+        require(self.estimator in ("raw", "fused"), "estimator must be 'raw' or 'fused'")
         require(
             self.depth_source in ("auto", "render", "raycast"),
             "depth_source must be 'auto', 'render' or 'raycast'",

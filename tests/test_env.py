@@ -194,3 +194,15 @@ def test_ten_thousand_resets_keep_memory_flat(lite):
         lite.reset(seed=seed)
     grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before) / 1024
     assert grown_mb < 5.0, grown_mb
+
+
+def test_fused_estimator_is_selectable_and_aligns():
+    env = InspectSurfaceEnv(preset="paper", include_depth=False, estimator="fused")
+    policy = AdmittancePolicy(ctrl_dt_s=env.cfg.ctrl_dt_s)
+    obs, _ = env.reset(seed=0)
+    for _ in range(300):
+        obs, _, term, _, info = env.step(policy.act(obs))
+        assert not term
+    assert info["error_deg"] < 1.0 and obs["perception_valid"][0] == 1.0
+    with pytest.raises(ConfigError, match="estimator"):
+        InspectSurfaceEnv(include_depth=False, estimator="kalman")

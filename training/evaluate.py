@@ -158,10 +158,11 @@ def run_scenario(
     noise: str,
     image: bool,
     duration_s: float | None = None,
+    estimator: str = "raw",
 ) -> tuple[dict, list[M.EpisodeTrace]]:
     """Run ``episodes`` episodes (seeds ``seed + i``), writing each episode's CSV and the updated
     ``results.json`` as it ends; returns the final results and the traces."""
-    env = InspectSurfaceEnv(**scenario.env_kwargs(noise, include_depth=image))
+    env = InspectSurfaceEnv(**scenario.env_kwargs(noise, include_depth=image), estimator=estimator)
     try:
         dt = env.cfg.ctrl_dt_s
         n_steps = scenario.n_steps(dt, duration_s)
@@ -255,6 +256,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="episode length [s] (default: the scenario's, 15 s; scan 20 s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument(
+        "--estimator",
+        choices=("raw", "fused"),
+        default="raw",
+        help="per-frame normal estimates (default) or the base-frame fused estimate",
+    )
     return p
 
 
@@ -299,7 +306,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     image = bool(args.image or (model is not None and model.needs_image))
     make_policy, desc = _policy_factory(model)
-    print(R.run_header(desc, args.noise, image, out), flush=True)
+    print(f"{R.run_header(desc, args.noise, image, out)}, estimator {args.estimator}", flush=True)
     done: dict[str, tuple[Scenario, dict, list[M.EpisodeTrace]]] = {}
     started: list[str] = []
     try:
@@ -315,6 +322,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 noise=args.noise,
                 image=image,
                 duration_s=args.duration,
+                estimator=args.estimator,
             )
             done[sc.name] = (sc, results, traces)
     except KeyboardInterrupt:

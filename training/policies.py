@@ -31,6 +31,7 @@ from inspect_env.observation import ObservationConfig, observation_space
 from training.residual import (
     ResidualConfig,
     compose_action,
+    residual_gate,
     residual_observation,
     residual_observation_space,
 )
@@ -189,8 +190,9 @@ def load_model(path: str | Path) -> LoadedModel:
 class ModelPolicy:
     """A :class:`LoadedModel` as a ``Policy`` on the env's observation (deterministic).
 
-    Residual: ``compose_action(a_base, model(obs, a_base), residual)`` with ``a_base`` from an
-    :class:`AdmittancePolicy` of ``controller`` at ``ctrl_dt_s``; plain: the model's action.
+    Residual: ``compose_action(a_base, model(obs, a_base), residual, gate(obs))`` with
+    ``a_base`` from an :class:`AdmittancePolicy` of ``controller`` at ``ctrl_dt_s``; plain: the
+    model's action.
     """
 
     def __init__(
@@ -221,7 +223,7 @@ class ModelPolicy:
         base = self.base.act(observation)
         obs = residual_observation(observation, base, residual)
         r = self.loaded.model.predict(obs, deterministic=True)[0]
-        return compose_action(base, r, residual)
+        return compose_action(base, r, residual, residual_gate(observation, residual))
 
 
 def policy_factory(path: str | Path) -> tuple[Callable[[Any, float], Policy], dict[str, Any]]:

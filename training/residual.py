@@ -4,7 +4,7 @@ Action of the wrapped env (the residual policy's): ``r`` in ``Box(-bound, bound,
 a camera-frame twist residual in the env's action units (``a[:3] * 0.25`` m/s, ``a[3:] * 1.0``
 rad/s, see :mod:`inspect_env.env`). The executed action is
 
-    a = clip(a_base + scale * clip(r, -bound, bound), -1, 1),
+    a = clip(a_base + g * scale * clip(r, -bound, bound), -1, 1),
 
 then the linear part limited in norm to ``v_max_mps`` (|v| = 0.25 |a[:3]| [m/s]) and the tilt
 part (w_x, w_y) to ``w_max_radps`` (the orbit rate ``v_max / d`` that the base law itself never
@@ -12,6 +12,13 @@ exceeds, 0.333 rad/s at d = 0.3 m: without it a residual could spin the camera i
 than the orbit the task allows). Roll (w_z) and v_z stay within the action limits only. Both
 limits scale the vector (direction kept). ``a_base`` is the admittance controller's action for
 the same observation, so a zero residual reproduces the paper's law exactly (the safety net).
+
+Fade ``g`` (``fade_deg`` > 0): ``g = min(1, |e| / fade_deg)`` with ``|e|`` the perceived error
+(``error_cam``) [deg], and ``g = 0`` while perception is invalid. The residual then only
+accelerates the transient and the base law alone holds the final alignment: with ``g = 1`` a
+residual bias ``delta_w`` [rad/s] leaves a steady error ``b delta_w / k1`` (0.26 deg for
+0.0024 rad/s at the nominal gains), however small the policy's fitting error. ``fade_deg = 0``
+turns it off (``g = 1``).
 
 Observation: the env's Dict restricted to ``ResidualConfig.keys`` plus ``base_action`` (6,) in
 [-1, 1], the base controller's action for that observation. The base controller is reset with
@@ -54,6 +61,7 @@ class ResidualConfig:
         v_max_mps: camera linear speed limit [m/s] on the executed twist (the task's v_max).
         w_max_radps: tilt-rate limit [rad/s] on the executed (w_x, w_y); default v_max / 0.3 m.
         keys: env observation keys the residual policy sees (``base_action`` is added).
+        fade_deg: perceived error [deg] below which the residual fades out linearly; 0 = off.
     """
 
     scale: float = 0.2
@@ -61,8 +69,13 @@ class ResidualConfig:
     v_max_mps: float = 0.1
     w_max_radps: float = 0.1 / 0.3
     keys: tuple[str, ...] = DEFAULT_KEYS
+    fade_deg: float = 0.0
 
     def __post_init__(self) -> None:
+        require(
+            isinstance(self.fade_deg, int | float) and 0 <= self.fade_deg < 90,
+            f"ResidualConfig.fade_deg must be in [0, 90) deg, got {self.fade_deg!r}",
+        )
         for name in ("scale", "bound", "v_max_mps", "w_max_radps"):
             value = getattr(self, name)
             require(
@@ -106,14 +119,25 @@ def limit_action(action: ArrayLike, cfg: ResidualConfig) -> NDArray[np.float32]:
     return a.astype(np.float32)
 
 
+def residual_gate(obs: Mapping[str, NDArray], cfg: ResidualConfig) -> float:
+    """The fade ``g`` in [0, 1] of an env observation (module docstring)."""
+    if cfg.fade_deg <= 0:
+        return 1.0
+    if float(np.asarray(obs["perception_valid"]).reshape(-1)[0]) <= 0.5:
+        return 0.0
+    error_deg = math.degrees(float(np.linalg.norm(np.asarray(obs["error_cam"], dtype=float))))
+    return min(1.0, error_deg / cfg.fade_deg)
+
+
 def compose_action(
-    base_action: ArrayLike, residual: ArrayLike, cfg: ResidualConfig
+    base_action: ArrayLike, residual: ArrayLike, cfg: ResidualConfig, gate: float = 1.0
 ) -> NDArray[np.float32]:
-    """Executed env action for ``base_action`` (6,) and ``residual`` (6,) (module docstring)."""
+    """Executed env action for ``base_action`` (6,), ``residual`` (6,) and fade ``gate`` in
+    [0, 1] (module docstring)."""
     r = np.asarray(residual, dtype=np.float64).reshape(-1)
     if r.shape != (6,) or not np.all(np.isfinite(r)):
         raise ActionError(f"residual must be 6 finite numbers, got {np.asarray(residual).tolist()}")
-    r = np.clip(r, -cfg.bound, cfg.bound)
+    r = np.clip(r, -cfg.bound, cfg.bound) * min(1.0, max(0.0, float(gate)))
     return limit_action(np.asarray(base_action, dtype=np.float64) + cfg.scale * r, cfg)
 
 
@@ -160,20 +184,23 @@ class ResidualWrapper(gym.Wrapper):
         self.action_space = gym.spaces.Box(-b, b, (6,), np.float32)
         self.observation_space = residual_observation_space(env.observation_space, self.config)
         self._base_action = np.zeros(6, np.float32)
+        self._gate = 1.0
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
         self.base.reset()
         self._base_action = self.base.act(obs)
+        self._gate = residual_gate(obs, self.config)
         return residual_observation(obs, self._base_action, self.config), info
 
     def step(self, action):
-        executed = compose_action(self._base_action, action, self.config)
+        executed = compose_action(self._base_action, action, self.config, self._gate)
         obs, reward, terminated, truncated, info = self.env.step(executed)
         info["base_action"] = self._base_action
         info["residual"] = np.asarray(action, dtype=np.float32).reshape(6)
         info["executed_action"] = executed
         self._base_action = self.base.act(obs)
+        self._gate = residual_gate(obs, self.config)
         return (
             residual_observation(obs, self._base_action, self.config),
             reward,

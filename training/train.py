@@ -89,7 +89,11 @@ def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
 
 def residual_config(args: argparse.Namespace) -> ResidualConfig:
     return ResidualConfig(
-        scale=args.scale, bound=args.bound, v_max_mps=args.v_max, w_max_radps=args.w_max
+        scale=args.scale,
+        bound=args.bound,
+        v_max_mps=args.v_max,
+        w_max_radps=args.w_max,
+        fade_deg=args.fade_deg,
     )
 
 
@@ -208,6 +212,10 @@ def _callbacks(args: argparse.Namespace, out: Path, run_config: dict[str, Any]):
             if self.saved is not None and self.num_timesteps < args.burn_in:
                 self.model.actor.load_state_dict(self.saved)
             return True
+
+        def _on_training_end(self) -> None:  # the last update ran after the last _on_step
+            if self.saved is not None and self.num_timesteps <= args.burn_in:
+                self.model.actor.load_state_dict(self.saved)
 
     every = max(1, args.checkpoint_every // args.n_envs)
     ckpt = CheckpointCallback(every, str(out / "checkpoints"), name_prefix=args.name)
@@ -394,6 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--bound", type=float, default=1.0)
     add("--v-max", type=float, default=0.1, help="camera speed limit [m/s]")
     add("--w-max", type=float, default=0.1 / 0.3, help="tilt-rate limit [rad/s]")
+    add("--fade-deg", type=float, default=0.0, help="residual fades out below this error [deg]")
     add("--net-arch", default="64,64")
     add("--learning-rate", type=float, default=3e-4)
     add("--gamma", type=float, default=0.98)
