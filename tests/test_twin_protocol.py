@@ -339,7 +339,7 @@ def test_server_rtde_setup_numbers_recipes_and_streams_at_the_asked_rate() -> No
         c.sock.sendall(rp.encode_package(ord("U"), b"\x02" + struct.pack(">id", 35, 4.0)))
         deadline = time.monotonic() + 2.0
         while time.monotonic() < deadline:
-            if twin.controller.output_values()["input_double_register_0"] == 4.0:
+            if twin.controller.output_values().get("input_double_register_0") == 4.0:
                 break
             time.sleep(0.005)
         assert twin.controller.output_values()["input_double_register_0"] == 4.0
