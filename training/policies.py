@@ -122,7 +122,7 @@ def expected_spaces(
     )
 
 
-def _box_mismatch(name: str, got: Any, want: gym.spaces.Box) -> str | None:
+def _box_mismatch(name: str, got: Any, want: Any) -> str | None:
     if not isinstance(got, gym.spaces.Box):
         return f"{name}: model has {got}, env gives {want}"
     if got.shape != want.shape:

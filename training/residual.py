@@ -178,8 +178,13 @@ class ResidualWrapper(gym.Wrapper):
     ) -> None:
         super().__init__(env)
         self.config = config or ResidualConfig()
-        ctrl_dt_s = float(env.unwrapped.cfg.ctrl_dt_s)
-        self.base = AdmittancePolicy(controller, ctrl_dt_s)
+        env_cfg = getattr(env.unwrapped, "cfg", None)
+        if env_cfg is None or not isinstance(env.observation_space, gym.spaces.Dict):
+            raise ConfigError(
+                "ResidualWrapper wraps an InspectSurfaceEnv (Dict observation, "
+                f"cfg.ctrl_dt_s), got {type(env.unwrapped).__name__}"
+            )
+        self.base = AdmittancePolicy(controller, float(env_cfg.ctrl_dt_s))
         b = self.config.bound
         self.action_space = gym.spaces.Box(-b, b, (6,), np.float32)
         self.observation_space = residual_observation_space(env.observation_space, self.config)

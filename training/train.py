@@ -101,11 +101,11 @@ def make_env_fn(args: argparse.Namespace, rank: int):
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
-        env = InspectSurfaceEnv(**env_kwargs(args, training=True))
-        steps = int(round(args.episode_s / env.cfg.ctrl_dt_s))
-        env = ResidualWrapper(env, residual_config(args), AdmittanceConfig())
-        env = gym.wrappers.TimeLimit(env, max_episode_steps=steps)
-        return Monitor(SeededResets(env, args.seed, rank, args.n_envs, args.eval_seed))
+        base = InspectSurfaceEnv(**env_kwargs(args, training=True))
+        steps = int(round(args.episode_s / base.cfg.ctrl_dt_s))
+        env = ResidualWrapper(base, residual_config(args), AdmittanceConfig())
+        limited = gym.wrappers.TimeLimit(env, max_episode_steps=steps)
+        return Monitor(SeededResets(limited, args.seed, rank, args.n_envs, args.eval_seed))
 
     return make
 
@@ -130,7 +130,7 @@ def evaluate_policy(policy: Any, args: argparse.Namespace) -> dict[str, float]:
         recs = []
         for i in range(args.eval_episodes):
             trace, _ = rollout(env, policy, args.eval_seed + i, n)
-            recs.append(M.episode_metrics(trace, dt, args.v_max))
+            recs.append(M.episode_metrics(trace, dt, env.cfg.v_max_mps))
     finally:
         env.close()
     tc = M.summarise([r["convergence_time_s"] for r in recs])
@@ -169,7 +169,7 @@ def _callbacks(args: argparse.Namespace, out: Path, run_config: dict[str, Any]):
                 self.model, args.algo.upper(), out, {}, residual_config(args), False
             )
             m = evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), args)
-            rets = [ep["r"] for ep in self.model.ep_info_buffer] or [math.nan]
+            rets = [ep["r"] for ep in self.model.ep_info_buffer or []] or [math.nan]
             row = {
                 "timesteps": self.num_timesteps,
                 "wall_s": time.time() - self.t0,
@@ -203,19 +203,20 @@ def _callbacks(args: argparse.Namespace, out: Path, run_config: dict[str, Any]):
         untrained critic otherwise drags the residual to a harmful constant)."""
 
         def _on_training_start(self) -> None:
-            actor = getattr(self.model, "actor", None)
+            actor: Any = getattr(self.model, "actor", None)
+            self.actor = actor
             self.saved = (
                 None if actor is None else {k: v.clone() for k, v in actor.state_dict().items()}
             )
 
         def _on_step(self) -> bool:
             if self.saved is not None and self.num_timesteps < args.burn_in:
-                self.model.actor.load_state_dict(self.saved)
+                self.actor.load_state_dict(self.saved)
             return True
 
         def _on_training_end(self) -> None:  # the last update ran after the last _on_step
             if self.saved is not None and self.num_timesteps <= args.burn_in:
-                self.model.actor.load_state_dict(self.saved)
+                self.actor.load_state_dict(self.saved)
 
     every = max(1, args.checkpoint_every // args.n_envs)
     ckpt = CheckpointCallback(every, str(out / "checkpoints"), name_prefix=args.name)
@@ -327,7 +328,9 @@ def make_run_config(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]
 def _cpus() -> int:
     import os
 
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -338,7 +341,8 @@ def plot_curve(out: Path, name: str, baseline: dict[str, float] | None, eval_s: 
     """``<name>_curve.png`` from ``eval.csv``: median convergence time [s] (an eval in which
     some episode never converged is drawn at ``eval_s``, the episode length), success rate and
     mean training return against env steps; the admittance baseline dashed (it is also the
-    policy at step 0: the actor starts at a zero residual)."""
+    policy at step 0 without a warm start: the actor starts at a zero residual); the
+    behaviour-cloning loss when there was a warm start."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -347,7 +351,12 @@ def plot_curve(out: Path, name: str, baseline: dict[str, float] | None, eval_s: 
     r = np.atleast_1d(np.genfromtxt(out / "eval.csv", delimiter=",", names=True))
     steps = r["timesteps"]
     tc = np.where(np.isfinite(r["median_convergence_s"]), r["median_convergence_s"], eval_s)
-    fig, ax = plt.subplots(1, 3, figsize=(12, 3.2), constrained_layout=True)
+    bc = out / "bc_loss.csv"
+    fig, ax = plt.subplots(1, 4 if bc.is_file() else 3, figsize=(15, 3.2), layout="constrained")
+    if bc.is_file():
+        b = np.atleast_1d(np.genfromtxt(bc, delimiter=",", names=True))
+        ax[3].semilogy(b["iteration"], b["loss"])
+        ax[3].set(xlabel="behaviour-cloning iteration", ylabel="BC loss (MSE)")
     ax[0].plot(steps, tc, "o-", label="residual")
     ax[0].axhline(eval_s, ls=":", c="r", label="not converged")
     ax[1].plot(steps, r["success_rate"], "o-")
@@ -452,6 +461,8 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     residual_config(args)  # validate early
     from_mapping(RewardWeights, args.reward)
     teacher_config(args)
+    if args.bc_episodes > 0 and args.algo != "sac":
+        raise ConfigError("--bc-episodes (behaviour-cloning warm start) needs --algo sac")
     return args
 
 
@@ -467,10 +478,11 @@ def collect_teacher_data(args: argparse.Namespace) -> tuple[dict[str, np.ndarray
     with N(0, ``--bc-noise``) added to the residual (visits the states the student will drift to).
     """
     cfg = residual_config(args)
-    env = ResidualWrapper(InspectSurfaceEnv(**env_kwargs(args, training=True)), cfg)
-    teacher = AdmittancePolicy(teacher_config(args), env.unwrapped.cfg.ctrl_dt_s)
+    base = InspectSurfaceEnv(**env_kwargs(args, training=True))
+    env = ResidualWrapper(base, cfg)
+    teacher = AdmittancePolicy(teacher_config(args), base.cfg.ctrl_dt_s)
     steps, rng = (
-        int(round(args.episode_s / env.unwrapped.cfg.ctrl_dt_s)),
+        int(round(args.episode_s / base.cfg.ctrl_dt_s)),
         np.random.default_rng(args.seed),
     )
     obs_rows: list[dict] = []
@@ -492,9 +504,10 @@ def collect_teacher_data(args: argparse.Namespace) -> tuple[dict[str, np.ndarray
     return stacked, np.asarray(labels, np.float32)
 
 
-def behaviour_clone(model: Any, args: argparse.Namespace) -> float:
-    """Fit the SAC actor's deterministic action to the teacher's residual (MSE, Adam); returns
-    the final loss [action units^2, in the actor's [-1, 1] space]."""
+def behaviour_clone(model: Any, args: argparse.Namespace, out: Path) -> float:
+    """Fit the SAC actor's deterministic action to the teacher's residual (MSE, Adam), logging
+    the loss every 50 steps to ``out/bc_loss.csv``; returns the final loss [action units^2, in
+    the actor's [-1, 1] space]."""
     import torch
 
     obs, labels = collect_teacher_data(args)
@@ -502,15 +515,18 @@ def behaviour_clone(model: Any, args: argparse.Namespace) -> float:
     obs_t = {k: torch.as_tensor(v) for k, v in obs.items()}
     opt = torch.optim.Adam(model.actor.parameters(), lr=1e-3)
     gen = torch.Generator().manual_seed(args.seed)
-    loss = torch.zeros(())
-    for _ in range(args.bc_iterations):
+    loss, log = torch.zeros(()), ["iteration,loss"]
+    for it in range(args.bc_iterations):
         idx = torch.randint(0, target.shape[0], (256,), generator=gen)
         pred = model.actor({k: v[idx] for k, v in obs_t.items()}, deterministic=True)
         loss = torch.mean((pred - target[idx]) ** 2)
         opt.zero_grad()
         loss.backward()
         opt.step()
-    return float(loss)
+        if it % 50 == 0 or it == args.bc_iterations - 1:
+            log.append(f"{it},{loss.item():.6g}")
+    (out / "bc_loss.csv").write_text("\n".join(log) + "\n")
+    return loss.item()
 
 
 def train(args: argparse.Namespace, argv: list[str]) -> Path:
@@ -528,7 +544,7 @@ def train(args: argparse.Namespace, argv: list[str]) -> Path:
     try:
         model = build_model(args, venv, out)
         if args.bc_episodes > 0:
-            run_config["bc_final_loss"] = behaviour_clone(model, args)
+            run_config["bc_final_loss"] = behaviour_clone(model, args, out)
         model.learn(
             args.timesteps, callback=_callbacks(args, out, run_config), tb_log_name=args.name
         )

@@ -1,0 +1,199 @@
+"""Residual wrapper, ``inspect-env train`` end to end, and loading saved models as policies."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controllers.policy import AdmittancePolicy
+from inspect_env.constants import ACTION_LINEAR_SCALE_MPS
+from inspect_env.env import InspectSurfaceEnv
+from inspect_env.errors import ModelError
+from training import train
+from training.policies import ModelPolicy, load_model, policy_factory, run_config_path
+from training.residual import (
+    BASE_KEY,
+    ResidualConfig,
+    ResidualWrapper,
+    compose_action,
+    residual_gate,
+)
+
+torch.set_num_threads(1)
+
+TINY = (
+    "--timesteps 200 --n-envs 2 --vec dummy --eval-episodes 1 --eval-every 150 --eval-s 0.3 "
+    "--episode-s 1 --learning-starts 50 --net-arch 8 --batch-size 16 --buffer-size 1000 "
+    "--checkpoint-every 100 --name tiny --seed 3 --burn-in 100 --fade-deg 3 "
+    "--bc-episodes 1 --bc-iterations 5 --bc-teacher theta_max_deg=6"
+).split()
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tmp_path_factory) -> Path:
+    """A few hundred SAC steps with an 8-unit network, through ``train.main`` (with a tiny
+    behaviour-cloning warm start, and the actor learning after 100 steps of critic burn-in)."""
+    out = tmp_path_factory.mktemp("run")
+    assert train.main([*TINY, "--out", str(out)]) == 0
+    return out / "tiny.zip"
+
+
+@pytest.fixture(scope="module")
+def env_obs() -> list[dict]:
+    env = InspectSurfaceEnv(preset="randomised", include_depth=False)
+    obs, _ = env.reset(seed=10_000)
+    seq = [obs]
+    for _ in range(4):
+        obs = env.step(np.full(6, 0.05, np.float32))[0]
+        seq.append(obs)
+    env.close()
+    return seq
+
+
+def test_tiny_training_writes_a_reproducible_run(tiny_model: Path) -> None:
+    out = tiny_model.parent
+    cfg = json.loads(run_config_path(tiny_model).read_text())
+    assert cfg["residual"] and cfg["algorithm"] == "SAC" and cfg["seed"] == 3
+    assert cfg["flags"]["timesteps"] == 200 and "stable_baselines3" in cfg["versions"]
+    assert cfg["command"].startswith("inspect-env train --timesteps 200")
+    assert (out / "best.zip").is_file() and any((out / "checkpoints").iterdir())
+    assert any((out / "tb").rglob("events.out.tfevents*"))
+    rows = (out / "eval.csv").read_text().splitlines()
+    assert rows[0].startswith("timesteps,") and len(rows) >= 3
+    assert (out / "tiny_curve.png").stat().st_size > 0
+    assert (out / "bc_loss.csv").is_file() and cfg["flags"]["bc_teacher"] == {"theta_max_deg": 6}
+
+
+def test_saved_policy_runs_in_the_harness(tiny_model: Path, env_obs: list[dict]) -> None:
+    make, desc = policy_factory(tiny_model)
+    assert desc["residual"] and desc["algorithm"] == "SAC"
+    policy = make(None, 1.0 / 30.0)
+    policy.reset()
+    for obs in env_obs:
+        a = policy.act(obs)
+        assert a.shape == (6,) and a.dtype == np.float32 and np.all(np.abs(a) <= 1)
+
+
+def _actions(policy: ModelPolicy, seq: list[dict]) -> np.ndarray:
+    policy.reset()
+    return np.array([policy.act(o) for o in seq])
+
+
+def test_save_load_round_trip_gives_identical_actions(tiny_model, env_obs, tmp_path) -> None:
+    first = load_model(tiny_model)
+    copy = tmp_path / "copy.zip"
+    first.model.save(copy)
+    shutil.copy(run_config_path(tiny_model), run_config_path(copy))
+    second = load_model(copy)
+    a1, a2 = _actions(ModelPolicy(first), env_obs), _actions(ModelPolicy(second), env_obs)
+    np.testing.assert_array_equal(a1, a2)
+    sample = first.model.observation_space.sample()
+    np.testing.assert_array_equal(
+        first.model.predict(sample, deterministic=True)[0],
+        second.model.predict(sample, deterministic=True)[0],
+    )
+
+
+def test_predict_is_deterministic(tiny_model, env_obs) -> None:
+    policy = ModelPolicy(load_model(tiny_model))
+    np.testing.assert_array_equal(_actions(policy, env_obs), _actions(policy, env_obs))
+
+
+def test_zero_residual_is_the_admittance_law() -> None:
+    env = ResidualWrapper(InspectSurfaceEnv(preset="paper", include_depth=False))
+    ref_env = InspectSurfaceEnv(preset="paper", include_depth=False)
+    base = AdmittancePolicy(ctrl_dt_s=ref_env.cfg.ctrl_dt_s)
+    obs, _ = env.reset(seed=7)
+    ref_obs, _ = ref_env.reset(seed=7)
+    base.reset()
+    for _ in range(5):
+        assert env.observation_space.contains(obs)
+        a_ref = base.act(ref_obs)
+        np.testing.assert_array_equal(obs[BASE_KEY], a_ref)
+        obs, _, _, _, info = env.step(np.zeros(6, np.float32))
+        np.testing.assert_array_equal(info["executed_action"], a_ref)
+        ref_obs = ref_env.step(a_ref)[0]
+    env.close()
+    ref_env.close()
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False, width=32)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    base=st.lists(finite, min_size=6, max_size=6),
+    res=st.lists(finite, min_size=6, max_size=6),
+    scale=st.floats(1e-3, 5.0),
+    bound=st.floats(1e-3, 5.0),
+    v_max=st.floats(1e-3, 0.4),
+    w_max=st.floats(1e-3, 2.0),
+    gate=st.floats(-1.0, 2.0),
+)
+def test_clipping_never_exceeds_the_limits(base, res, scale, bound, v_max, w_max, gate) -> None:
+    cfg = ResidualConfig(scale=scale, bound=bound, v_max_mps=v_max, w_max_radps=w_max)
+    a = compose_action(base, res, cfg, gate)
+    assert a.dtype == np.float32 and np.all(np.abs(a) <= 1.0)
+    assert np.linalg.norm(a[:3].astype(float)) * ACTION_LINEAR_SCALE_MPS <= v_max
+    assert np.linalg.norm(a[3:5].astype(float)) <= w_max
+
+
+def test_missing_and_corrupt_files_are_refused(tmp_path) -> None:
+    with pytest.raises(ModelError, match="not found"):
+        load_model(tmp_path / "nothing.zip")
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(b"this is not a zip")
+    with pytest.raises(ModelError, match="corrupt"):
+        load_model(bad)
+
+
+def test_corrupt_run_config_is_refused(tiny_model, tmp_path) -> None:
+    copy = tmp_path / "m.zip"
+    shutil.copy(tiny_model, copy)
+    run_config_path(copy).write_text("{ not json")
+    with pytest.raises(ModelError, match="not valid JSON"):
+        load_model(copy)
+
+
+def test_model_for_another_observation_layout_is_refused(tiny_model, tmp_path) -> None:
+    copy = tmp_path / "m.zip"
+    shutil.copy(tiny_model, copy)
+    cfg = json.loads(run_config_path(tiny_model).read_text())
+    cfg["residual_config"]["keys"] = ["error_cam", "tcp_pose_base"]
+    run_config_path(copy).write_text(json.dumps(cfg))
+    with pytest.raises(ModelError, match=r"\['normal_cam'.*in the model but not in the env"):
+        load_model(copy)
+
+
+def test_non_dict_model_is_refused(tmp_path) -> None:
+    from stable_baselines3 import PPO
+
+    model = PPO("MlpPolicy", gym.make("Pendulum-v1"), n_steps=8, batch_size=8, device="cpu")
+    model.save(tmp_path / "pendulum.zip")
+    with pytest.raises(ModelError, match="observation: model takes Box"):
+        load_model(tmp_path / "pendulum.zip")
+
+
+def test_residual_fades_out_near_alignment_and_without_perception() -> None:
+    cfg = ResidualConfig(fade_deg=3.0)
+    obs = {"perception_valid": np.array([1.0]), "error_cam": np.array([np.radians(1.5), 0, 0])}
+    assert residual_gate(obs, cfg) == pytest.approx(0.5)
+    assert residual_gate({**obs, "perception_valid": np.array([0.0])}, cfg) == 0.0
+    assert residual_gate(obs, ResidualConfig()) == 1.0
+    base = np.array([0.1, 0, 0, 0.05, 0, 0], np.float32)
+    np.testing.assert_array_equal(compose_action(base, np.ones(6), cfg, 0.0), base)
+
+
+def test_shipped_policy_loads() -> None:
+    path = Path(__file__).parents[1] / "models" / "policies" / "residual_sac.zip"
+    loaded = load_model(path)
+    assert loaded.residual is not None and loaded.algorithm == "SAC" and not loaded.needs_image
+    assert path.stat().st_size < 3_000_000
