@@ -148,15 +148,13 @@ class InspectSurfaceEnv(gym.Env):
             latency_s=ep.servo_latency_s,
             velocity_gain=ep.servo_gain,
         )
-        mujoco.mj_resetData(self.model, self.data)
-        place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
         idx = self.sim.idx
         q, ok = solve_ik(
             self.model, idx, idx.site_camera, ep.R_world_cam, ep.p_world_cam, C.UR5E_HOME_Q
         )
         if not ok or self._near_singular(q):
             return False
-        self.sim.reset_to(q)
+        self.sim.reset_to(q)  # resets data (mocap included): place the surface after it
         place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
         mujoco.mj_forward(self.model, self.data)
         if self._contact_with_surface():
