@@ -86,6 +86,20 @@ class ArmBackend(ABC):
         """Leave the arm at rest and release the link; bounded in time. Idempotent."""
 
 
+def stale_stamp_reason(
+    receive: Any, last: tuple[float, float], stale_s: float
+) -> tuple[tuple[float, float], str]:
+    """Watch RTDE's timestamp: a link whose data stops advancing for ``stale_s`` is dead even
+    while ``isConnected()`` still says True. Returns the updated (stamp, monotonic time) and ""
+    or the reason."""
+    stamp, now = receive.getTimestamp(), time.monotonic()
+    if stamp != last[0]:
+        return (stamp, now), ""
+    if now - last[1] > stale_s:
+        return last, f"no RTDE data for {now - last[1]:.3f} s"
+    return last, ""
+
+
 @dataclass(frozen=True)
 class RtdeArmConfig:
     """Settings of ``RtdeArm`` (SI units). ``dry_run``: receive only, nothing can be sent."""
@@ -236,11 +250,11 @@ class RtdeArm(ArmBackend):
         if not self._r.isConnected() or (self._c is not None and not self._c.isConnected()):
             self.dead_reason = "isConnected() is False"
             return False
-        stamp, now = self._r.getTimestamp(), time.monotonic()
-        if stamp != self._last_stamp[0]:
-            self._last_stamp = (stamp, now)
-        elif now - self._last_stamp[1] > self.config.link_stale_s:
-            self.dead_reason = f"no RTDE data for {now - self._last_stamp[1]:.3f} s"
+        self._last_stamp, reason = stale_stamp_reason(
+            self._r, self._last_stamp, self.config.link_stale_s
+        )
+        if reason:
+            self.dead_reason = reason
             return False
         return True
 

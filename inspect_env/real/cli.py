@@ -2,7 +2,8 @@
 
     inspect-env twin [--host 127.0.0.x] [--scenario NAME] [--seed N]
     inspect-env bridge --robot HOST --policy admittance|PATH [--duration S] [--log FILE]
-                       [--dry-run] [--camera realsense|twin] [--scenario NAME] [--seed N]
+                       [--dry-run] [--camera realsense|twin] [--servo rtde|moveit]
+                       [--scenario NAME] [--seed N]
 
 ``PATH``: a stable-baselines3 ``.zip`` (checked against the env's spaces by
 ``training.policies.load_model``) or ``module:attr`` naming a ``Policy`` object or class.
@@ -79,6 +80,12 @@ def _bridge_parser() -> argparse.ArgumentParser:
     p.add_argument("--fps", type=int, default=30, choices=[30, 60, 90])
     p.add_argument("--v-max", type=float, default=SupervisorConfig.v_max_mps, help="[m/s]")
     p.add_argument("--keyboard", action="store_true", help="operator keys on stdin")
+    p.add_argument(
+        "--servo",
+        choices=["rtde", "moveit"],
+        default="rtde",
+        help="rtde: ur_rtde speedL; moveit: MoveIt Servo over ROS 2 (state via RTDE receive)",
+    )
     return p
 
 
@@ -101,7 +108,12 @@ def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
 
     policy, needs_depth = load_policy(args.policy, 1.0 / args.fps)
     sup = Supervisor(SupervisorConfig(v_max_mps=args.v_max))
-    arm = RtdeArm(args.robot, RtdeArmConfig(accel=sup.config.accel_max, dry_run=args.dry_run))
+    if args.servo == "moveit":
+        from inspect_env.real.ros2 import make_moveit_arm
+
+        arm = make_moveit_arm(args.robot, dry_run=args.dry_run)
+    else:
+        arm = RtdeArm(args.robot, RtdeArmConfig(accel=sup.config.accel_max, dry_run=args.dry_run))
     arm.connect()
     try:
         camera = _camera(args, arm)
