@@ -135,4 +135,3 @@ class MujocoTwinBackend(TwinBackend):
             tcp_offset=self._tcp_offset.copy(),
             safety_mode=self._safety,
         )
-
