@@ -18,6 +18,10 @@ Output in ``--out``: ``<name>.zip`` (final model) and ``<name>.json`` (run confi
 versions, seeds, wall time, the residual config; :mod:`training.policies` rebuilds the policy
 from it), ``best.zip``/``best.json``, ``checkpoints/``, ``tb/`` (TensorBoard), ``eval.csv`` and
 ``<name>_curve.png``. A ``--config`` file holds the same options as JSON (flags override it).
+
+This module is the CLI and the wiring: the SB3 callbacks (burn-in, harness evaluation,
+checkpoints) are in :mod:`training.callbacks`, the actor's zero-residual start and the
+behaviour-cloning warm start (``--bc-*``) in :mod:`training.warmstart`.
 """
 
 from __future__ import annotations
@@ -45,18 +49,9 @@ from inspect_env.errors import ConfigError, InspectEnvError
 from training import metrics as M
 from training.policies import LoadedModel, ModelPolicy, run_config_path
 from training.residual import ResidualConfig, ResidualWrapper
+from training.warmstart import behaviour_clone, start_at_zero_residual, teacher_config
 
 EXIT_BAD_INPUT = 2
-EVAL_FIELDS = (
-    "timesteps",
-    "wall_s",
-    "median_convergence_s",
-    "p90_convergence_s",
-    "mean_final_error_deg",
-    "success_rate",
-    "max_speed_mps",
-    "mean_return",
-)
 
 
 # --- envs --------------------------------------------------------------------------------------
@@ -143,100 +138,14 @@ def evaluate_policy(policy: Any, args: argparse.Namespace) -> dict[str, float]:
     }
 
 
-def _callbacks(args: argparse.Namespace, out: Path, run_config: dict[str, Any]):
-    from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
-    from tqdm import tqdm
-
-    class Harness(BaseCallback):
-        """Periodic harness evaluation, ``eval.csv``, best model, progress bar."""
-
-        def _on_training_start(self) -> None:
-            self.bar = tqdm(total=args.timesteps, unit="step", desc="train", smoothing=0.05)
-            self.t0, self.next_eval, self.best = time.time(), args.eval_every, (-1.0, math.inf)
-            self.last_eval = -1
-            (out / "eval.csv").write_text(",".join(EVAL_FIELDS) + "\n")
-
-        def _on_step(self) -> bool:
-            self.bar.update(self.num_timesteps - self.bar.n)
-            if self.num_timesteps >= self.next_eval:
-                self.next_eval += args.eval_every
-                self._evaluate()
-            return True
-
-        def _evaluate(self) -> None:
-            self.last_eval = self.num_timesteps
-            loaded = LoadedModel(
-                self.model, args.algo.upper(), out, {}, residual_config(args), False
-            )
-            m = evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), args)
-            rets = [ep["r"] for ep in self.model.ep_info_buffer or []] or [math.nan]
-            row = {
-                "timesteps": self.num_timesteps,
-                "wall_s": time.time() - self.t0,
-                **m,
-                "mean_return": float(np.mean(rets)),
-            }
-            for k, v in m.items():
-                self.logger.record(f"eval/{k}", v)
-            with open(out / "eval.csv", "a") as f:
-                f.write(",".join(f"{row[k]:.6g}" for k in EVAL_FIELDS) + "\n")
-            score = (m["success_rate"], m["median_convergence_s"])
-            if score[0] > self.best[0] or (score[0] == self.best[0] and score[1] < self.best[1]):
-                self.best = score
-                self.model.save(out / "best.zip")
-                _write_json(
-                    out / "best.json",
-                    {**run_config, "timesteps_trained": self.num_timesteps, "selection": row},
-                )
-            self.bar.set_postfix(
-                tc=f"{m['median_convergence_s']:.2f}s", ok=f"{m['success_rate']:.2f}"
-            )
-
-        def _on_training_end(self) -> None:
-            if self.last_eval != self.num_timesteps:  # not evaluated at this step already
-                self._evaluate()
-            self.bar.close()
-
-    class CriticBurnIn(BaseCallback):
-        """Hold the SAC actor at its initial (zero-residual) weights for ``--burn-in`` steps, so
-        the critic first learns the value of the base law before the actor follows it (an
-        untrained critic otherwise drags the residual to a harmful constant)."""
-
-        def _on_training_start(self) -> None:
-            actor: Any = getattr(self.model, "actor", None)
-            self.actor = actor
-            self.saved = (
-                None if actor is None else {k: v.clone() for k, v in actor.state_dict().items()}
-            )
-
-        def _on_step(self) -> bool:
-            if self.saved is not None and self.num_timesteps < args.burn_in:
-                self.actor.load_state_dict(self.saved)
-            return True
-
-        def _on_training_end(self) -> None:  # the last update ran after the last _on_step
-            if self.saved is not None and self.num_timesteps <= args.burn_in:
-                self.actor.load_state_dict(self.saved)
-
-    every = max(1, args.checkpoint_every // args.n_envs)
-    ckpt = CheckpointCallback(every, str(out / "checkpoints"), name_prefix=args.name)
-    return [CriticBurnIn(), Harness(), ckpt]
+def evaluate_model(model: Any, args: argparse.Namespace, out: Path) -> dict[str, float]:
+    """:func:`evaluate_policy` of an SB3 ``model`` in training, as the residual policy that
+    :mod:`training.policies` will load it as (the harness callback's evaluation)."""
+    loaded = LoadedModel(model, args.algo.upper(), out, {}, residual_config(args), False)
+    return evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), args)
 
 
 # --- model and run config ----------------------------------------------------------------------
-def start_at_zero_residual(actor: Any, log_std: float) -> None:
-    """Zero the SAC actor's mean layer and set its log-std bias to ``log_std``: the first
-    deterministic policy is exactly the admittance law and exploration stays near it, so early
-    data is about improving the base law rather than recovering from a random one."""
-    import torch
-
-    with torch.no_grad():
-        actor.mu.weight.zero_()
-        actor.mu.bias.zero_()
-        actor.log_std.weight.zero_()
-        actor.log_std.bias.fill_(log_std)
-
-
 def build_model(args: argparse.Namespace, venv: Any, out: Path):
     import stable_baselines3 as sb3
 
@@ -331,10 +240,6 @@ def _cpus() -> int:
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, default=str) + "\n")
 
 
 def plot_curve(out: Path, name: str, baseline: dict[str, float] | None, eval_s: float) -> Path:
@@ -466,72 +371,11 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-# --- behaviour-cloning warm start --------------------------------------------------------------
-def teacher_config(args: argparse.Namespace) -> AdmittanceConfig:
-    """The ``--bc-teacher`` admittance law (``AdmittanceConfig`` fields on the nominal one)."""
-    return from_mapping(AdmittanceConfig, asdict(AdmittanceConfig()), **args.bc_teacher)
-
-
-def collect_teacher_data(args: argparse.Namespace) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Residual observations and the residual labels ``(a_teacher - a_base) / scale`` (clipped
-    to the bound) over ``--bc-episodes`` training-seed episodes, the teacher's action executed
-    with N(0, ``--bc-noise``) added to the residual (visits the states the student will drift to).
-    """
-    cfg = residual_config(args)
-    base = InspectSurfaceEnv(**env_kwargs(args, training=True))
-    env = ResidualWrapper(base, cfg)
-    teacher = AdmittancePolicy(teacher_config(args), base.cfg.ctrl_dt_s)
-    steps, rng = (
-        int(round(args.episode_s / base.cfg.ctrl_dt_s)),
-        np.random.default_rng(args.seed),
-    )
-    obs_rows: list[dict] = []
-    labels = []
-    for i in range(args.bc_episodes):
-        if args.seed + i >= args.eval_seed:
-            raise ConfigError("--bc-episodes would reach the evaluation seeds")
-        obs, _ = env.reset(seed=args.seed + i)
-        teacher.reset()
-        for _ in range(steps):
-            r = np.clip((teacher.act(obs) - obs["base_action"]) / cfg.scale, -cfg.bound, cfg.bound)
-            obs_rows.append(obs)
-            labels.append(r)
-            obs, _, terminated, _, _ = env.step(r + rng.normal(0.0, args.bc_noise, 6))
-            if terminated:
-                break
-    env.close()
-    stacked = {k: np.stack([o[k] for o in obs_rows]) for k in obs_rows[0]}
-    return stacked, np.asarray(labels, np.float32)
-
-
-def behaviour_clone(model: Any, args: argparse.Namespace, out: Path) -> float:
-    """Fit the SAC actor's deterministic action to the teacher's residual (MSE, Adam), logging
-    the loss every 50 steps to ``out/bc_loss.csv``; returns the final loss [action units^2, in
-    the actor's [-1, 1] space]."""
-    import torch
-
-    obs, labels = collect_teacher_data(args)
-    target = torch.as_tensor(np.clip(labels / args.bound, -0.97, 0.97))
-    obs_t = {k: torch.as_tensor(v) for k, v in obs.items()}
-    opt = torch.optim.Adam(model.actor.parameters(), lr=1e-3)
-    gen = torch.Generator().manual_seed(args.seed)
-    loss, log = torch.zeros(()), ["iteration,loss"]
-    for it in range(args.bc_iterations):
-        idx = torch.randint(0, target.shape[0], (256,), generator=gen)
-        pred = model.actor({k: v[idx] for k, v in obs_t.items()}, deterministic=True)
-        loss = torch.mean((pred - target[idx]) ** 2)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if it % 50 == 0 or it == args.bc_iterations - 1:
-            log.append(f"{it},{loss.item():.6g}")
-    (out / "bc_loss.csv").write_text("\n".join(log) + "\n")
-    return loss.item()
-
-
 def train(args: argparse.Namespace, argv: list[str]) -> Path:
     """Run one training; returns the saved model's path."""
     import torch
+
+    from training.callbacks import make_callbacks, write_json  # imports stable-baselines3
 
     torch.set_num_threads(args.torch_threads)
     out = Path(args.out)
@@ -544,16 +388,16 @@ def train(args: argparse.Namespace, argv: list[str]) -> Path:
     try:
         model = build_model(args, venv, out)
         if args.bc_episodes > 0:
-            run_config["bc_final_loss"] = behaviour_clone(model, args, out)
-        model.learn(
-            args.timesteps, callback=_callbacks(args, out, run_config), tb_log_name=args.name
-        )
+            env_kw, res = env_kwargs(args, training=True), residual_config(args)
+            run_config["bc_final_loss"] = behaviour_clone(model, args, out, env_kw, res)
+        callbacks = make_callbacks(args, out, run_config, lambda m: evaluate_model(m, args, out))
+        model.learn(args.timesteps, callback=callbacks, tb_log_name=args.name)
     finally:
         venv.close()
     path = out / f"{args.name}.zip"
     model.save(path)
     run_config.update(wall_time_s=time.time() - t0, timesteps_trained=model.num_timesteps)
-    _write_json(run_config_path(path), run_config)
+    write_json(run_config_path(path), run_config)
     plot_curve(out, args.name, baseline, args.eval_s)
     return path
 
