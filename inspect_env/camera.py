@@ -171,10 +171,20 @@ class DepthRenderer:
     Render only at control rate: one call per env step, not per physics substep.
     """
 
-    def __init__(self, model: Any, intrinsics: Intrinsics, camera: str = CAMERA_NAME) -> None:
+    def __init__(
+        self,
+        model: Any,
+        intrinsics: Intrinsics,
+        camera: str = CAMERA_NAME,
+        hidden_groups: tuple[int, ...] = (),
+    ) -> None:
+        """``hidden_groups``: geom groups the camera does not draw (e.g. the arm's own links,
+        which are behind the lens: software rasterisers still pay for every triangle)."""
         self._model = model
         self.intrinsics = intrinsics
         self.camera = camera
+        self.hidden_groups = tuple(hidden_groups)
+        self._option: Any = None
         self._renderer: Any = None
         self._pid: int | None = None
         self._zfar_m = 0.0
@@ -212,6 +222,9 @@ class DepthRenderer:
         h, w = self.intrinsics.shape
         self._renderer = mujoco.Renderer(self._model, height=h, width=w)
         self._renderer.enable_depth_rendering()
+        self._option = mujoco.MjvOption()
+        for group in self.hidden_groups:
+            self._option.geomgroup[group] = 0
         self._zfar_m = float(self._model.vis.map.zfar * self._model.stat.extent)
         self._pid = os.getpid()
         _GL_PIDS.add(self._pid)
@@ -223,7 +236,7 @@ class DepthRenderer:
             self._renderer = None
         if self._renderer is None:
             self._build()
-        self._renderer.update_scene(data, camera=self.camera)
+        self._renderer.update_scene(data, camera=self.camera, scene_option=self._option)
         depth_m = self._renderer.render()
         depth_m[depth_m >= np.float32(self._zfar_m * (1.0 - 1e-4))] = 0.0
         return depth_m

@@ -63,6 +63,7 @@ from inspect_env.surfaces import normal_local
 # A captured frame: its estimate, (image env) the noisy depth [m], the TCP pose and time of
 # the capture (what the fused estimator needs to place it in the base frame).
 Frame = tuple[NormalEstimate, NDArray | None, NDArray, float]
+ARM_GROUP = 2  # geom group of the arm, bracket and housing (models/generate_ur5e.py): never in view
 ACTION_SCALE = np.array([C.ACTION_LINEAR_SCALE_MPS] * 3 + [C.ACTION_ANGULAR_SCALE_RADPS] * 3)
 MAX_RESET_TRIES = 30
 
@@ -241,7 +242,9 @@ class InspectSurfaceEnv(gym.Env):
             cfg = self._raycaster.perception_config
         else:
             if self._renderer is None:
-                self._renderer = DepthRenderer(self.model, self.intrinsics)
+                self._renderer = DepthRenderer(
+                    self.model, self.intrinsics, hidden_groups=(ARM_GROUP,)
+                )
             depth, intr, cfg = (
                 self._renderer.render(self.data),
                 self.intrinsics,
@@ -349,7 +352,9 @@ class InspectSurfaceEnv(gym.Env):
     def render(self):
         if self.render_mode == "depth_array":
             if self._renderer is None:
-                self._renderer = DepthRenderer(self.model, self.intrinsics)
+                self._renderer = DepthRenderer(
+                    self.model, self.intrinsics, hidden_groups=(ARM_GROUP,)
+                )
             return self._renderer.render(self.data)
         if self.render_mode == "rgb_array":
             from inspect_env.viewer import ExternalView
