@@ -24,8 +24,11 @@ Pipeline (:func:`estimate_normal`):
 ROI trade-off (``tests/test_perception.py``): a larger ROI averages more points over a longer
 lever arm (d405 planes: median 0.19 deg at roi_frac 0.15 -> 0.14 deg at 0.5, the rest being
 the systematic term) but curvature bias grows with the patch (noise-free sphere of 0.1 m:
-0.002 deg -> 0.07 deg; 5 cm cylinder: 0.01 -> 0.05 deg); the default 0.3 (72 px at 424x240)
-sits between. On strongly curved surfaces the patch shrinks with the radius whatever the ROI,
+0.002 deg -> 0.07 deg; 5 cm cylinder: 0.01 -> 0.05 deg). Wavy surfaces decided the default
+0.15 (36 px at 424x240): with a wavelength of 0.1-0.3 m the normal turns inside a 0.3 ROI
+(about 0.1 m on the surface at 0.3 m) and the noise-free fit was 1.8-3.7 deg off on the worst
+seeds (0.6-1.3 deg at 0.15). Closed loop, randomised, d405: success 47/50 -> 50/50 and final
+error median 0.19 -> 0.16 deg on seeds 100-149, not used to choose it (47 -> 49/50 on 0-49). On strongly curved surfaces the patch shrinks with the radius whatever the ROI,
 so noise, not bias, limits them: 5 cm radii at 0.3-0.45 m are often ``valid=False``.
 """
 
@@ -66,7 +69,7 @@ _SIGMA_K = D405_SUBPIXEL_PX / (D405_FX_848_PX * D405_BASELINE_M)  # axial sigma 
 class PerceptionConfig:
     """ROI, RANSAC and validity settings of :func:`estimate_normal` (SI units, px)."""
 
-    roi_frac: float = 0.3  # ROI side as a fraction of the image height (square)
+    roi_frac: float = 0.15  # ROI side as a fraction of the image height (square; see above)
     roi_px: int | None = None  # ROI side in px; overrides roi_frac when set
     stride: int | None = None  # pixel stride; None: smallest that keeps <= max_points
     max_points: int = 2600  # RANSAC points (sets the ROI stride)

@@ -94,10 +94,10 @@ def test_ideal_planes_are_exact(d, tilt_deg):
 
 
 def test_d405_planes_meet_the_bound_and_the_systematic_term_is_most_of_it():
-    """Measured (600 poses): median 0.17 / p95 0.42 deg; without the systematic term
-    0.11 / 0.26; systematic alone 0.12 / 0.33; correlated alone 0.07; axial alone 0.06."""
+    """Measured (600 poses, default ROI 0.15): median 0.22 / p95 0.53 deg, 2.2 % not valid;
+    without the systematic term 0.17 / 0.43 (at ROI 0.3: 0.17 / 0.42 and 0.11 / 0.26)."""
     err, invalid = errors("plane", D405, 200, seed=11)
-    assert invalid <= 6
+    assert invalid <= 10  # 5 %: a valid=False frame is held, never acted on
     assert np.median(err) <= 0.3 and np.percentile(err, 95) <= 1.0
     assert np.median(err) >= 0.08  # the preset must not be unrealistically perfect
     no_sys, _ = errors("plane", replace(D405, systematic_on=False), 200, seed=11)
@@ -203,7 +203,8 @@ def test_estimates_are_reproducible():
     ],
 )
 def test_frames_a_camera_can_produce_give_invalid_with_a_reason(depth, why):
-    est = estimate_normal(depth, INTR, PerceptionConfig(stride=1))
+    # a 72 px ROI (roi_frac 0.3) so a one-pixel column holds more than min_points points
+    est = estimate_normal(depth, INTR, PerceptionConfig(roi_frac=0.3, stride=1))
     assert not est.valid and why in est.reason
     assert np.all(np.isfinite(est.normal)) and est.point_kind == "none"
 
@@ -281,6 +282,8 @@ def test_deproject_inverts_the_pinhole_projection():
     np.testing.assert_allclose(p[0], [-211.5 / 213.3 * 0.5, -119.5 / 213.3 * 0.5, 0.5])
     np.testing.assert_allclose(p[1], [-0.5 / 213.3 * 0.3, -0.5 / 213.3 * 0.3, 0.3])
     roi = default_roi(INTR, PerceptionConfig())
+    assert (roi.u1 - roi.u0, roi.v1 - roi.v0) == (36, 36) and roi.stride == 1
+    roi = default_roi(INTR, PerceptionConfig(roi_frac=0.3))
     assert (roi.u1 - roi.u0, roi.v1 - roi.v0) == (72, 72) and roi.stride == 2
 
 
