@@ -41,7 +41,6 @@ from inspect_env.frames import (
     R_OPT_MJCAM,
     T_to_pose,
     angle_between_deg,
-    invert_T,
     matrix_to_quat,
     quat_to_matrix,
     rotate_twist,
@@ -54,7 +53,7 @@ from inspect_env.operators import Operator
 from inspect_env.perception import NormalEstimate, PerceptionConfig, estimate_normal
 from inspect_env.raycast import RoiRaycaster
 from inspect_env.rewards import reward_terms, weighted_sum
-from inspect_env.robot import point_jacobian_base
+from inspect_env.robot import T_base_site, point_jacobian_base, site_T_world
 from inspect_env.scene import SceneIndex, apply_surface, build_model, place_surface
 from inspect_env.servo import ServoConfig
 from inspect_env.sim import ArmSim
@@ -272,11 +271,8 @@ class InspectSurfaceEnv(gym.Env):
         )
 
     def _true_camera(self) -> tuple[NDArray, NDArray]:
-        idx = self.sim.idx
-        return (
-            self.data.site_xmat[idx.site_camera].reshape(3, 3).copy(),
-            self.data.site_xpos[idx.site_camera].copy(),
-        )
+        T_world_cam = site_T_world(self.data, self.sim.idx.site_camera)
+        return T_world_cam[:3, :3], T_world_cam[:3, 3]
 
     def _truth(self) -> dict[str, Any]:
         R_wc, p_wc = self._true_camera()
@@ -310,18 +306,10 @@ class InspectSurfaceEnv(gym.Env):
             "camera_angular_speed_radps": float(np.linalg.norm(tw[3:])),
             "perception_valid": bool(self._frames[0][0].valid),
             "collision": self._contact_with_surface(),
-            "T_base_cam_true": self._T_base_cam_true(),
+            "T_base_cam_true": T_to_pose(
+                T_base_site(self.data, self.sim.idx, self.sim.idx.site_camera)
+            ),
         }
-
-    def _T_base_cam_true(self) -> NDArray:
-        R_wc, p_wc = self._true_camera()
-        T_wc = np.eye(4)
-        T_wc[:3, :3], T_wc[:3, 3] = R_wc, p_wc
-        idx = self.sim.idx
-        T_wb = np.eye(4)
-        T_wb[:3, :3] = self.data.site_xmat[idx.site_base].reshape(3, 3)
-        T_wb[:3, 3] = self.data.site_xpos[idx.site_base]
-        return T_to_pose(invert_T(T_wb) @ T_wc)
 
     def _contact_with_surface(self) -> bool:
         surface = set(self.scene.geoms.values())

@@ -49,7 +49,6 @@ _BOUNDS: dict[str, tuple[float, float, int]] = {
     "operator_cmd": (-10.0, 10.0, 6),
     "prev_action": (-1.0, 1.0, 6),
 }
-VECTOR_KEYS: tuple[str, ...] = tuple(_BOUNDS)
 
 
 @dataclass(frozen=True)

@@ -92,11 +92,6 @@ def T_base_site(data: mujoco.MjData, idx: RobotIndex, site_id: int) -> F:
     return invert_T(site_T_world(data, idx.site_base)) @ site_T_world(data, site_id)
 
 
-def joint_positions(data: mujoco.MjData, idx: RobotIndex) -> F:
-    """Joint angles q [rad] (a copy)."""
-    return data.qpos[idx.qpos_adr].copy()
-
-
 def set_joint_positions(model: mujoco.MjModel, data: mujoco.MjData, idx: RobotIndex, q) -> None:
     """Place the arm at ``q`` [rad] at rest, joint servo setpoints included, and run kinematics."""
     data.qpos[idx.qpos_adr] = q

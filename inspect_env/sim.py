@@ -14,7 +14,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from inspect_env.frames import T_to_pose, invert_T
-from inspect_env.robot import RobotIndex, load_model, point_jacobian_base, set_joint_positions
+from inspect_env.robot import (
+    RobotIndex,
+    load_model,
+    point_jacobian_base,
+    set_joint_positions,
+    site_T_world,
+)
 from inspect_env.servo import ServoConfig, SpeedLServo
 
 F = NDArray[np.float64]
@@ -63,10 +69,7 @@ class ArmSim:
 
     def T_base_tcp(self) -> F:
         """Pose of the active TCP in the base frame (4x4)."""
-        T_world_base = np.eye(4)
-        T_world_base[:3, :3] = self.data.site_xmat[self.idx.site_base].reshape(3, 3)
-        T_world_base[:3, 3] = self.data.site_xpos[self.idx.site_base]
-        return invert_T(T_world_base) @ self.servo.tcp_T_world()
+        return invert_T(site_T_world(self.data, self.idx.site_base)) @ self.servo.tcp_T_world()
 
     def tcp_pose_base(self) -> F:
         """RTDE-style actual TCP pose (x, y, z, rx, ry, rz) [m, rad] in the base frame."""
