@@ -277,28 +277,20 @@ def test_range_limits_by_resolution():
 
 def test_hole_fractions_random_and_low_texture():
     rng = np.random.default_rng(2)
-    frac_r = np.mean(
-        [
-            (
-                apply_depth_noise(
-                    frontal(0.3), INTR, replace(only(holes=True), low_texture_fraction=0.0), rng
-                )
-                == 0
-            ).mean()
-            for _ in range(20)
-        ]
-    )
-    frac_t = np.mean(
-        [
-            (
-                apply_depth_noise(
-                    frontal(0.3), INTR, replace(only(holes=True), random_hole_fraction=0.0), rng
-                )
-                == 0
-            ).mean()
-            for _ in range(200)
-        ]
-    )
+
+    def hole_fraction(n_frames: int, **off: float) -> float:
+        cfg = replace(only(holes=True), **off)
+        return float(
+            np.mean(
+                [
+                    (apply_depth_noise(frontal(0.3), INTR, cfg, rng) == 0).mean()
+                    for _ in range(n_frames)
+                ]
+            )
+        )
+
+    frac_r = hole_fraction(20, low_texture_fraction=0.0)
+    frac_t = hole_fraction(200, random_hole_fraction=0.0)
     assert frac_r == pytest.approx(0.005 * (1 - 0.005 / 2), rel=0.1)  # draws with replacement
     assert frac_t == pytest.approx(0.02, rel=0.3)
 
