@@ -107,6 +107,8 @@ class InspectSurfaceEnv(gym.Env):
         self.operator = Operator(self.cfg.operator)
         self._fusion = NormalFusion() if self.cfg.estimator == "fused" else None
         self._step_index = 0
+        jnt = [self.model.dof_jntid[a] for a in self.sim.idx.dof_adr]
+        self._joint_range = self.model.jnt_range[jnt].T.copy()
 
     # --- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -131,6 +133,7 @@ class InspectSurfaceEnv(gym.Env):
         self._lost_s = 0.0
         if self._fusion is not None:
             self._fusion.reset()
+        self._read_arm()
         first = self._perceive()
         n = self.cfg.perception_latency_frames + 1
         self._frames: deque[Frame] = deque([first] * n, maxlen=n)
@@ -198,10 +201,10 @@ class InspectSurfaceEnv(gym.Env):
     def step(self, action):
         a = self._check_action(action)
         twist_cam = a.astype(float) * ACTION_SCALE
-        T_base_tcp = self.sim.T_base_tcp()
-        self.sim.servo.speed_l(rotate_twist(twist_cam, T_base_tcp[:3, :3]))
+        self.sim.servo.speed_l(rotate_twist(twist_cam, self._T_base_tcp[:3, :3]))
         self.sim.step(self._substeps())
         self._step_index += 1
+        self._read_arm()
         self._frames.append(self._perceive())
         self._prev_action = a.astype(float)
         obs = self._observation()
@@ -253,18 +256,23 @@ class InspectSurfaceEnv(gym.Env):
             depth, intr, self.episode.noise, self.np_random, self._noise_state
         )
         depth_out = noisy if self.cfg.include_depth else None
-        return estimate_normal(noisy, intr, cfg), depth_out, self.sim.T_base_tcp(), self.sim.time_s
+        return estimate_normal(noisy, intr, cfg), depth_out, self._T_base_tcp, self.sim.time_s
+
+    def _read_arm(self) -> None:
+        """The TCP pose and twist for this control step, read once (as RTDE state would be)."""
+        self._T_base_tcp = self.sim.T_base_tcp()
+        self._twist_base = self.sim.tcp_twist_base()
 
     def _observation(self) -> dict[str, NDArray]:
         est, depth, T_cap, t_cap = self._frames[0]  # delivered now: latency frames old
         if self._fusion is not None:  # fused at its capture pose, mapped to the pose now
             fused = self._fusion.update(est, T_cap, t_cap)
-            est = fused.in_camera(self.sim.T_base_tcp(), self.sim.time_s)
+            est = fused.in_camera(self._T_base_tcp, self.sim.time_s)
         return build_observation(
             self.obs_cfg,
             est,
-            self.sim.tcp_pose_base(),
-            self.sim.tcp_twist_base(),
+            T_to_pose(self._T_base_tcp),
+            self._twist_base,
             self._operator_cmd,
             self._prev_action,
             depth,
@@ -291,10 +299,9 @@ class InspectSurfaceEnv(gym.Env):
             n_cam = R_wc.T @ n_world
             err = angle_between_deg(z, -n_world)
             standoff = float(dist)
-        tw = self.sim.tcp_twist_base()
-        R_base_tcp = self.sim.T_base_tcp()[:3, :3]
+        tw = self._twist_base
         return {
-            "twist_cam": rotate_twist(tw, R_base_tcp.T),
+            "twist_cam": rotate_twist(tw, self._T_base_tcp[:3, :3].T),
             "error_deg": err,
             "n_true_cam": n_cam,
             "in_view": bool(on_surface),
@@ -327,10 +334,10 @@ class InspectSurfaceEnv(gym.Env):
         if self.cfg.terminate_on_lost_view and self._lost_s > self.cfg.lost_view_timeout_s:
             return True, "surface lost from view"
         q = self.sim.q()
-        lo, hi = self.model.jnt_range[[self.model.dof_jntid[a] for a in self.sim.idx.dof_adr]].T
+        lo, hi = self._joint_range
         if np.any(q <= lo + 1e-3) or np.any(q >= hi - 1e-3):
             return True, "joint limit"
-        p = self.sim.tcp_pose_base()[:3]
+        p = self._T_base_tcp[:3, 3]
         box = np.asarray(self.cfg.workspace_m)
         if np.any(p < box[:, 0]) or np.any(p > box[:, 1]):
             return True, "workspace exit"
