@@ -99,6 +99,14 @@ def invert_T(T: ArrayLike) -> F:
     return make_T(R.T, -R.T @ T[:3, 3])
 
 
+def cross3(a: ArrayLike, b: ArrayLike) -> F:
+    """Cross product of two 3-vectors, as ``np.cross`` (same arithmetic, same bits) without
+    its ~15 us of axis handling."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def pose_to_T(pose: ArrayLike) -> F:
     """RTDE pose vector (x, y, z, rx, ry, rz) [m, rad] to a 4x4 transform."""
     pose = np.asarray(pose, dtype=float)
@@ -121,7 +129,7 @@ def rotate_twist(twist_b: ArrayLike, R_a_b: ArrayLike) -> F:
 def shift_twist(twist: ArrayLike, r_from_to: ArrayLike) -> F:
     """Move a twist's reference point: ``v_to = v_from + w x r_from_to`` (one frame's axes)."""
     tw = np.asarray(twist, dtype=float)
-    return np.concatenate([tw[:3] + np.cross(tw[3:], r_from_to), tw[3:]])
+    return np.concatenate([tw[:3] + cross3(tw[3:], np.asarray(r_from_to, dtype=float)), tw[3:]])
 
 
 def alignment_error(n_cam: ArrayLike) -> F:
@@ -136,7 +144,7 @@ def alignment_error(n_cam: ArrayLike) -> F:
     n = n / np.linalg.norm(n)
     target = -n
     z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(z, target)
+    axis = cross3(z, target)
     s = float(np.linalg.norm(axis))
     c = float(np.clip(np.dot(z, target), -1.0, 1.0))
     angle = float(np.arctan2(s, c))
@@ -150,4 +158,4 @@ def angle_between_deg(u: ArrayLike, v: ArrayLike) -> float:
     """Angle between two 3-vectors in degrees, robust for nearly parallel vectors."""
     u = np.asarray(u, dtype=float)
     v = np.asarray(v, dtype=float)
-    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(u, v)), np.dot(u, v))))
+    return float(np.degrees(np.arctan2(np.linalg.norm(cross3(u, v)), np.dot(u, v))))

@@ -50,6 +50,11 @@ _BOUNDS: dict[str, tuple[float, float, int]] = {
     "prev_action": (-1.0, 1.0, 6),
 }
 
+_SIZES = {key: n for key, (_, _, n) in _BOUNDS.items()}
+_LO = np.concatenate([np.full(n, lo) for lo, _, n in _BOUNDS.values()])
+_HI = np.concatenate([np.full(n, hi) for _, hi, n in _BOUNDS.values()])
+_SPLITS = np.cumsum(list(_SIZES.values()))[:-1]
+
 
 @dataclass(frozen=True)
 class ObservationConfig:
@@ -118,7 +123,13 @@ def build_observation(
         if depth_m is None:
             raise ValueError("include_depth is set but no depth frame was given")
         obs["depth"] = encode_depth(depth_m, config)
-    for key, (lo, hi, n) in _BOUNDS.items():
-        value = np.nan_to_num(np.asarray(raw[key], dtype=np.float64), nan=0.0)
-        obs[key] = np.clip(value, lo, hi).astype(np.float32).reshape(n)
+    # One pass over all vector entries (NaN -> 0, clipped into the bounds, float32).
+    flat = np.concatenate([np.asarray(raw[key], dtype=np.float64).ravel() for key in _BOUNDS])
+    if flat.shape != _LO.shape:
+        sizes = {key: np.size(raw[key]) for key in _BOUNDS}
+        raise ValueError(f"observation entries have sizes {sizes}, expected {_SIZES}")
+    flat[np.isnan(flat)] = 0.0
+    values = np.minimum(np.maximum(flat, _LO), _HI).astype(np.float32)
+    for key, part in zip(_BOUNDS, np.split(values, _SPLITS), strict=True):
+        obs[key] = part
     return obs

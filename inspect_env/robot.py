@@ -102,15 +102,20 @@ def set_joint_positions(model: mujoco.MjModel, data: mujoco.MjData, idx: RobotIn
 
 
 def point_jacobian_base(
-    model: mujoco.MjModel, data: mujoco.MjData, idx: RobotIndex, p_world: F
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    idx: RobotIndex,
+    p_world: F,
+    jacp: F | None = None,
+    jacr: F | None = None,
 ) -> F:
     """6x6 Jacobian [v; w] in the base frame of a point ``p_world`` rigidly on the tool.
 
     Rows 0-2: linear velocity of the point, rows 3-5: angular velocity, both in base axes;
-    columns: the six arm joints.
+    columns: the six arm joints. ``jacp`` / ``jacr``: optional ``(3, nv)`` buffers to reuse.
     """
-    jacp = np.zeros((3, model.nv))
-    jacr = np.zeros((3, model.nv))
+    jacp = np.zeros((3, model.nv)) if jacp is None else jacp
+    jacr = np.zeros((3, model.nv)) if jacr is None else jacr
     mujoco.mj_jac(model, data, jacp, jacr, p_world, idx.body_tool)
     R_world_base = data.site_xmat[idx.site_base].reshape(3, 3)
     J = np.empty((6, 6))

@@ -21,6 +21,7 @@ Each 2 ms physics step (call :meth:`SpeedLServo.update` between ``mj_step1`` and
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -91,7 +92,7 @@ def check_twist(twist: ArrayLike, name: str = "twist") -> F:
 
 def _ramp(current: F, target: F, max_step: float) -> F:
     delta = target - current
-    n = float(np.linalg.norm(delta))
+    n = math.sqrt(float(delta @ delta))  # == np.linalg.norm, without its overhead
     return target.copy() if n <= max_step else current + delta * (max_step / n)
 
 
@@ -111,6 +112,8 @@ class SpeedLServo:
         lo = model.jnt_range[[model.dof_jntid[a] for a in idx.dof_adr]]
         self._q_lo, self._q_hi = lo[:, 0].copy(), lo[:, 1].copy()
         self._ctrl_ids = np.concatenate([idx.actuator_ids, idx.velocity_actuator_ids])
+        self._jacp = np.zeros((3, model.nv))  # mj_jac buffers, reused every refresh
+        self._jacr = np.zeros((3, model.nv))
         self.T_flange_tcp = make_T(np.eye(3), C.P_FLANGE_CAM_M)
         self.reset()
 
@@ -180,7 +183,7 @@ class SpeedLServo:
             step = self._accel * self._dt
             self._executed[:3] = _ramp(self._executed[:3], self._target[:3], step)
             self._executed[3:] = _ramp(self._executed[3:], self._target[3:], step)
-            self._settled = bool(np.array_equal(self._executed, self._target))
+            self._settled = not bool((self._executed != self._target).any())
             changed = True
         if self._cycle % self.config.ik_period_steps == 0:
             self._refresh_inverse()
@@ -190,16 +193,40 @@ class SpeedLServo:
             twist = self._executed * self.config.velocity_gain
             qd = self._inverse @ twist if np.any(twist) else np.zeros(6)
             self._qd_goal = qd * self._limit_scale(qd)
-        if not np.array_equal(self.last_qd, self._qd_goal):
+        if (self.last_qd != self._qd_goal).any():
             dqd = self.config.joint_accel_limit_radps2 * self._dt
-            self.last_qd = self.last_qd + np.clip(self._qd_goal - self.last_qd, -dqd, dqd)
+            self.last_qd = self.last_qd + np.minimum(
+                np.maximum(self._qd_goal - self.last_qd, -dqd), dqd
+            )
             self.data.ctrl[self._ctrl_ids] = np.concatenate([self.last_qd, self.last_qd])
+
+    def quiet_steps(self, limit: int) -> int:
+        """How many of the next ``limit`` cycles :meth:`update` would leave the joint command
+        as it is (no command due, twist settled, joint speeds at their goal, no Jacobian
+        refresh): those cycles can run as one ``mj_step(nstep)`` (see :meth:`skip`)."""
+        if not self._settled or not np.array_equal(self.last_qd, self._qd_goal):
+            return 0
+        period = self.config.ik_period_steps
+        n = min(limit, (-self._cycle) % period)  # cycles before the next refresh
+        if self._queue:
+            t, due = self._time, self._queue[0][0]
+            for k in range(n):  # same float accumulation as update()
+                t += self._dt
+                if due <= t + 1e-12:
+                    return k
+        return n
+
+    def skip(self, n: int) -> None:
+        """Account for ``n`` quiet cycles (``n <= quiet_steps(...)``) stepped without update."""
+        for _ in range(n):
+            self._time += self._dt
+        self._cycle += n
 
     def _refresh_inverse(self) -> None:
         """Damped pseudo-inverse of the TCP Jacobian, pre-multiplied by the singularity scale."""
         R = self.data.xmat[self.idx.body_tool].reshape(3, 3)
         p_world = self.data.xpos[self.idx.body_tool] + R @ self.T_flange_tcp[:3, 3]
-        J = point_jacobian_base(self.model, self.data, self.idx, p_world)
+        J = point_jacobian_base(self.model, self.data, self.idx, p_world, self._jacp, self._jacr)
         U, s, Vt = np.linalg.svd(J)
         cfg = self.config
         lam2 = 0.0
@@ -208,21 +235,20 @@ class SpeedLServo:
         cond = s[0] / max(s[-1], 1e-12)
         scale = 1.0
         if cond > cfg.cond_slowdown and cond >= self._cond_prev:
-            scale = float(
-                np.clip((cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slowdown), 0, 1)
-            )
+            scale = min(max((cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slowdown), 0.0), 1.0)
+            scale = float(scale)
         self._cond_prev, self.last_cond, self.last_scale = cond, cond, scale
         self._inverse = (Vt.T * (scale * s / (s**2 + lam2))) @ U.T
 
     def _limit_scale(self, qd: F) -> float:
         """Uniform factor keeping joint speeds and approach to joint limits within bounds."""
-        if not np.any(qd):
+        if not qd.any():
             return 1.0
         q = self.data.qpos[self.idx.qpos_adr]
         vmax = self.config.joint_speed_limit_radps
         # Look ahead over one refresh period: qd is held that long without a new check.
         horizon = vmax * self._dt * self.config.ik_period_steps
         room = np.where(qd > 0, self._q_hi - q, q - self._q_lo) - horizon
-        allowed = np.clip(room * (vmax / self.config.joint_margin_rad), 0.0, vmax)
+        allowed = np.minimum(np.maximum(room * (vmax / self.config.joint_margin_rad), 0.0), vmax)
         speed = np.abs(qd)
         return float(min(1.0, np.min(allowed / np.maximum(speed, 1e-12))))

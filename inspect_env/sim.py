@@ -49,12 +49,24 @@ class ArmSim:
         set_joint_positions(self.model, self.data, self.idx, np.asarray(q, dtype=float))
 
     def step(self, n_steps: int = 1) -> None:
-        """Advance ``n_steps`` physics steps, the servo running every step."""
+        """Advance ``n_steps`` physics steps, the servo running every step.
+
+        Cycles in which the servo would not change the joint command (see
+        :meth:`SpeedLServo.quiet_steps`) run as one ``mj_step(nstep)`` call: the same physics,
+        bit for bit, without a Python round trip per 2 ms step."""
         m, d, servo = self.model, self.data, self.servo
-        for _ in range(n_steps):
+        done = 0
+        while done < n_steps:
+            quiet = servo.quiet_steps(n_steps - done)
+            if quiet:
+                mujoco.mj_step(m, d, nstep=quiet)
+                servo.skip(quiet)
+                done += quiet
+                continue
             mujoco.mj_step1(m, d)
             servo.update()
             mujoco.mj_step2(m, d)
+            done += 1
         mujoco.mj_kinematics(m, d)  # leave poses consistent with qpos for readers
 
     @property

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from inspect_env.frames import cross3
+
 F = NDArray[np.float64]
 
 
@@ -23,13 +25,6 @@ def pca_plane(points: F) -> tuple[F, F, F]:
     q = points - c
     evals, vecs = np.linalg.eigh(q.T @ q / len(points))
     return vecs[:, 0], c, evals
-
-
-def cross3(a: F, b: F) -> F:
-    """Cross product of two 3-vectors (np.cross costs ~15 us of axis handling)."""
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
 
 
 def tangent_frame(n: F) -> tuple[F, F]:
@@ -126,24 +121,29 @@ def fit_quadric(field: HeightField, mask: NDArray[np.bool_], terms: int = 6) -> 
 
     ``terms=6``: the full quadric; ``terms=3``: a plane ``a + b x + c y`` (zero curvature).
     """
-    Af, hf = field.design[mask, :terms], field.h[mask]
-    if len(hf) < 4 * terms:
+    n_fit = int(np.count_nonzero(mask))
+    if n_fit < 4 * terms:
         return None
+    every = n_fit == len(field.h)  # no copy of the design matrix when all points are fitted
+    Af = field.design[:, :terms] if every else field.design[mask, :terms]
+    hf = field.h if every else field.h[mask]
     AtA = Af.T @ Af
-    evals = np.linalg.eigvalsh(AtA)
+    evals, vecs = np.linalg.eigh(AtA)  # one decomposition: conditioning check and inverse
     if not evals[0] > 1e-10 * evals[-1]:
         return None
-    AtA_inv = np.linalg.inv(AtA)
+    AtA_inv = (vecs / evals) @ vecs.T
     coef = np.zeros(6)
     coef[:terms] = AtA_inv @ (Af.T @ hf)
     res = field.h - field.design[:, :terms] @ coef[:terms]
-    rss = float(res[mask] @ res[mask])
-    s = field.scale_m
-    hess = np.array([[2 * coef[3], coef[4]], [coef[4], 2 * coef[5]]]) / s**2
-    kappa = float(np.max(np.abs(np.linalg.eigvalsh(hess))))
-    var = rss / max(len(hf) - terms, 1)
-    grad_sigma = float(np.sqrt(max(var * (AtA_inv[1, 1] + AtA_inv[2, 2]), 0.0))) / s
-    return QuadricFit(field, coef, kappa, grad_sigma, res, rss, int(len(hf)), terms)
+    r_fit = res if every else res[mask]
+    rss = float(r_fit @ r_fit)
+    s2 = field.scale_m**2
+    # Largest |eigenvalue| of the Hessian [[2d, e], [e, 2f]] / s^2, in closed form.
+    d, e, f = coef[3] / s2, coef[4] / s2, coef[5] / s2
+    kappa = abs(d + f) + math.sqrt((d - f) ** 2 + e * e)
+    var = rss / max(n_fit - terms, 1)
+    grad_sigma = math.sqrt(max(var * (AtA_inv[1, 1] + AtA_inv[2, 2]), 0.0)) / field.scale_m
+    return QuadricFit(field, coef, kappa, grad_sigma, res, rss, n_fit, terms)
 
 
 def curvature_significant(quad: QuadricFit, plane: QuadricFit, f_crit: float) -> bool:
