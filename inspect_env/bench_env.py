@@ -13,11 +13,15 @@ import time
 import numpy as np
 
 
-def bench_variant(include_depth: bool, steps: int, seed: int = 0) -> dict[str, float]:
+def bench_variant(
+    include_depth: bool, steps: int, seed: int = 0, perception_model: str = "pipeline"
+) -> dict[str, float]:
     from controllers.policy import AdmittancePolicy
     from inspect_env.env import InspectSurfaceEnv
 
-    env = InspectSurfaceEnv(preset="randomised", include_depth=include_depth)
+    env = InspectSurfaceEnv(
+        preset="randomised", include_depth=include_depth, perception_model=perception_model
+    )
     policy = AdmittancePolicy(ctrl_dt_s=env.cfg.ctrl_dt_s)
     per_step: list[float] = []
     sim_s = 0.0
@@ -50,8 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=600)
     args = parser.parse_args(argv)
     print(f"{'variant':<28}{'steps/s':>10}{'RTF':>8}{'median ms':>12}{'p90 ms':>9}")
-    for name, depth in (("InspectSurface-v0 (image)", True), ("InspectSurfaceLite-v0", False)):
-        r = bench_variant(depth, args.steps)
+    variants = (
+        ("InspectSurface-v0 (image)", True, "pipeline"),
+        ("InspectSurfaceLite-v0", False, "pipeline"),
+        ("Lite, surrogate perception", False, "surrogate"),
+    )
+    for name, depth, perception in variants:
+        r = bench_variant(depth, args.steps, perception_model=perception)
         print(
             f"{name:<28}{r['steps_per_s']:>10.1f}{r['real_time_factor']:>8.2f}"
             f"{r['median_ms']:>12.2f}{r['p90_ms']:>9.2f}"

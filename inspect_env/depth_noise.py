@@ -124,8 +124,14 @@ def _ideal() -> DepthNoiseConfig:
     return DepthNoiseConfig(**off)
 
 
+# "d405-no-systematic": the d405 model without the per-episode calibration error, for
+# ablations (what limits the final error: see the README's fusion section).
 NOISE_PRESETS: MappingProxyType[str, DepthNoiseConfig] = MappingProxyType(
-    {"ideal": _ideal(), "d405": DepthNoiseConfig()}
+    {
+        "ideal": _ideal(),
+        "d405": DepthNoiseConfig(),
+        "d405-no-systematic": DepthNoiseConfig(systematic_on=False),
+    }
 )
 
 

@@ -51,6 +51,7 @@ from inspect_env.ik import solve_ik
 from inspect_env.observation import ObservationConfig, build_observation, observation_space
 from inspect_env.operators import Operator
 from inspect_env.perception import NormalEstimate, PerceptionConfig, estimate_normal
+from inspect_env.perception_surrogate import SurrogatePerception
 from inspect_env.raycast import RoiRaycaster
 from inspect_env.rewards import reward_terms, weighted_sum
 from inspect_env.robot import T_base_site, point_jacobian_base, site_T_world
@@ -62,6 +63,7 @@ from inspect_env.surfaces import normal_local
 # A captured frame: its estimate, (image env) the noisy depth [m], the TCP pose and time of
 # the capture (what the fused estimator needs to place it in the base frame).
 Frame = tuple[NormalEstimate, NDArray | None, NDArray, float]
+_GROUP0 = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # ray casts see the table and surface
 ARM_GROUP = 2  # geom group of the arm, bracket and housing (models/generate_ur5e.py): never in view
 ACTION_SCALE = np.array([C.ACTION_LINEAR_SCALE_MPS] * 3 + [C.ACTION_ANGULAR_SCALE_RADPS] * 3)
 MAX_RESET_TRIES = 30
@@ -103,10 +105,17 @@ class InspectSurfaceEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
         self._renderer: DepthRenderer | None = None
         self._raycaster = RoiRaycaster(self.model, self.intrinsics, self.perception_cfg)
+        self._surrogate = (
+            SurrogatePerception(self.intrinsics, self.perception_cfg)
+            if self.cfg.perception_model == "surrogate"
+            else None
+        )
+        self._hit: tuple | None = None
         self._rgb: Any = None
         self.operator = Operator(self.cfg.operator)
         self._fusion = NormalFusion() if self.cfg.estimator == "fused" else None
         self._step_index = 0
+        self._surface_geoms = frozenset(self.scene.geoms.values())
         jnt = [self.model.dof_jntid[a] for a in self.sim.idx.dof_adr]
         self._joint_range = self.model.jnt_range[jnt].T.copy()
 
@@ -236,6 +245,14 @@ class InspectSurfaceEnv(gym.Env):
     # --- perception and observation ----------------------------------------------------------
     def _perceive(self) -> Frame:
         """Capture a frame now (see ``Frame``)."""
+        if self._surrogate is not None:
+            R_wc, p_wc, dist, n_world = self._axis_hit()
+            hit = None if n_world is None else np.array([0.0, 0.0, dist])
+            n_cam = None if n_world is None else R_wc.T @ n_world
+            est = self._surrogate.estimate(
+                hit, n_cam, self.episode.noise, self.np_random, self._noise_state
+            )
+            return est, None, self._T_base_tcp, self.sim.time_s
         if self.cfg.uses_raycast:
             depth, intr = (
                 self._raycaster.capture(self.data, self.sim.idx.site_camera),
@@ -262,6 +279,25 @@ class InspectSurfaceEnv(gym.Env):
         """The TCP pose and twist for this control step, read once (as RTDE state would be)."""
         self._T_base_tcp = self.sim.T_base_tcp()
         self._twist_base = self.sim.tcp_twist_base()
+        self._hit = None  # the optical axis' hit, computed once when first asked for
+
+    def _axis_hit(self) -> tuple[NDArray, NDArray, float, NDArray | None]:
+        """``(R_world_cam, p_world_cam, distance, n_world)`` of the true camera's optical axis
+        and the surface now; ``n_world`` (the analytic normal at the hit) is None, and the
+        distance NaN, when the axis misses the surface."""
+        if self._hit is None:
+            T_world_cam = site_T_world(self.data, self.sim.idx.site_camera)
+            R_wc, p_wc = T_world_cam[:3, :3], T_world_cam[:3, 3]
+            z = R_wc[:, 2]
+            gid = np.zeros(1, dtype=np.int32)
+            dist = mujoco.mj_ray(self.model, self.data, p_wc, z, _GROUP0, 1, -1, gid)
+            n_world = None
+            if dist >= 0 and int(gid[0]) in self._surface_geoms:
+                R_ws = quat_to_matrix(self.data.mocap_quat[self.scene.mocap_id])
+                p_local = R_ws.T @ (p_wc + dist * z - self.data.mocap_pos[self.scene.mocap_id])
+                n_world = R_ws @ normal_local(self.episode.surface, p_local)
+            self._hit = (R_wc, p_wc, float(dist) if n_world is not None else float("nan"), n_world)
+        return self._hit
 
     def _observation(self) -> dict[str, NDArray]:
         est, depth, T_cap, t_cap = self._frames[0]  # delivered now: latency frames old
@@ -278,27 +314,14 @@ class InspectSurfaceEnv(gym.Env):
             depth,
         )
 
-    def _true_camera(self) -> tuple[NDArray, NDArray]:
-        T_world_cam = site_T_world(self.data, self.sim.idx.site_camera)
-        return T_world_cam[:3, :3], T_world_cam[:3, 3]
-
     def _truth(self) -> dict[str, Any]:
-        R_wc, p_wc = self._true_camera()
-        z = R_wc[:, 2]
-        group = np.zeros(6, dtype=np.uint8)
-        group[0] = 1
-        gid = np.zeros(1, dtype=np.int32)
-        dist = mujoco.mj_ray(self.model, self.data, p_wc, z, group, 1, -1, gid)
-        on_surface = dist >= 0 and int(gid[0]) in self.scene.geoms.values()
+        R_wc, _, dist, n_world = self._axis_hit()
+        on_surface = n_world is not None
         err, n_cam, standoff = float("nan"), np.full(3, np.nan), float("nan")
-        if on_surface:
-            hit = p_wc + dist * z
-            R_ws = quat_to_matrix(self.data.mocap_quat[self.scene.mocap_id])
-            p_local = R_ws.T @ (hit - self.data.mocap_pos[self.scene.mocap_id])
-            n_world = R_ws @ normal_local(self.episode.surface, p_local)
+        if n_world is not None:
             n_cam = R_wc.T @ n_world
-            err = angle_between_deg(z, -n_world)
-            standoff = float(dist)
+            err = angle_between_deg(R_wc[:, 2], -n_world)
+            standoff = dist
         tw = self._twist_base
         return {
             "twist_cam": rotate_twist(tw, self._T_base_tcp[:3, :3].T),
@@ -319,7 +342,7 @@ class InspectSurfaceEnv(gym.Env):
         }
 
     def _contact_with_surface(self) -> bool:
-        surface = set(self.scene.geoms.values())
+        surface = self._surface_geoms
         for i in range(self.data.ncon):
             c = self.data.contact[i]
             if c.geom1 in surface or c.geom2 in surface:

@@ -59,6 +59,9 @@ class EnvConfig:
     include_depth: bool = True
     depth_source: str = "auto"  # "render" | "raycast" (ROI only, fast) | "auto"
     estimator: str = "raw"  # "raw" per-frame estimates | "fused" (inspect_env.fusion)
+    # "pipeline": depth (rendered or ray-cast) + estimate_normal; "surrogate": the fast stand-in
+    # of inspect_env.perception_surrogate (image-free only)
+    perception_model: str = "pipeline"
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     lost_view_timeout_s: float = 1.0
     terminate_on_lost_view: bool = True
@@ -93,6 +96,14 @@ class EnvConfig:
         require(
             self.sim_dt_s > 0 and self.lost_view_timeout_s > 0, "sim_dt_s, lost_view_timeout_s > 0"
         )
+        require(
+            self.perception_model in ("pipeline", "surrogate"),
+            f"perception_model must be 'pipeline' or 'surrogate', got {self.perception_model!r}",
+        )
+        if self.include_depth and self.perception_model == "surrogate":
+            raise ConfigError(
+                "perception_model 'surrogate' makes no depth image: use include_depth=False"
+            )
         if self.include_depth and self.depth_source == "raycast":
             raise ConfigError(
                 "include_depth needs the full frame: use depth_source 'render' or 'auto'"

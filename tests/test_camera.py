@@ -363,7 +363,8 @@ def test_noise_config_rejects_unknown_and_bad_values():
     ):
         with pytest.raises(ConfigError):
             from_mapping(DepthNoiseConfig, bad)
-    assert set(NOISE_PRESETS) == {"ideal", "d405"}
+    assert set(NOISE_PRESETS) == {"ideal", "d405", "d405-no-systematic"}
+    assert not NOISE_PRESETS["d405-no-systematic"].systematic_on
     with pytest.raises(TypeError):
         NOISE_PRESETS["x"] = IDEAL  # type: ignore[index]
 

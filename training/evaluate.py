@@ -36,6 +36,7 @@ from tqdm import tqdm
 from controllers.admittance import derived
 from controllers.policy import AdmittancePolicy, Policy
 from controllers.reference_1dof import simulate_1dof
+from inspect_env.depth_noise import NOISE_PRESETS
 from inspect_env.env import InspectSurfaceEnv
 from inspect_env.errors import InspectEnvError
 from inspect_env.frames import rotvec_to_matrix
@@ -159,10 +160,15 @@ def run_scenario(
     image: bool,
     duration_s: float | None = None,
     estimator: str = "raw",
+    perception_model: str = "pipeline",
 ) -> tuple[dict, list[M.EpisodeTrace]]:
     """Run ``episodes`` episodes (seeds ``seed + i``), writing each episode's CSV and the updated
     ``results.json`` as it ends; returns the final results and the traces."""
-    env = InspectSurfaceEnv(**scenario.env_kwargs(noise, include_depth=image), estimator=estimator)
+    env = InspectSurfaceEnv(
+        **scenario.env_kwargs(noise, include_depth=image),
+        estimator=estimator,
+        perception_model=perception_model,
+    )
     try:
         dt = env.cfg.ctrl_dt_s
         n_steps = scenario.n_steps(dt, duration_s)
@@ -226,9 +232,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--noise",
-        choices=("ideal", "d405"),
+        choices=tuple(NOISE_PRESETS),
         default="d405",
-        help="camera depth error model (default d405)",
+        help="camera depth error model (default d405; d405-no-systematic: without the "
+        "per-episode calibration error, for ablations)",
     )
     p.add_argument(
         "--policy",
@@ -262,6 +269,13 @@ def build_parser() -> argparse.ArgumentParser:
         default="raw",
         help="per-frame normal estimates (default) or the base-frame fused estimate",
     )
+    p.add_argument(
+        "--perception",
+        choices=("pipeline", "surrogate"),
+        default="pipeline",
+        help="depth + estimator (default) or the fast stand-in of "
+        "inspect_env.perception_surrogate (image-free only)",
+    )
     return p
 
 
@@ -273,6 +287,8 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], Any, Path]:
         raise InspectEnvError(f"--episodes must be >= 1, got {args.episodes}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise InspectEnvError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    if args.perception == "surrogate" and args.image:
+        raise InspectEnvError("--perception surrogate makes no depth image: drop --image")
     model = None
     if args.policy != "admittance":
         from training.policies import load_model
@@ -306,7 +322,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     image = bool(args.image or (model is not None and model.needs_image))
     make_policy, desc = _policy_factory(model)
-    print(f"{R.run_header(desc, args.noise, image, out)}, estimator {args.estimator}", flush=True)
+    if args.perception == "surrogate" and image:
+        print(
+            "inspect-env eval: error: --perception surrogate: this policy needs the depth image",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
+    print(
+        f"{R.run_header(desc, args.noise, image, out)}, estimator {args.estimator}, "
+        f"perception {args.perception}",
+        flush=True,
+    )
     done: dict[str, tuple[Scenario, dict, list[M.EpisodeTrace]]] = {}
     started: list[str] = []
     try:
@@ -323,6 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 image=image,
                 duration_s=args.duration,
                 estimator=args.estimator,
+                perception_model=args.perception,
             )
             done[sc.name] = (sc, results, traces)
     except KeyboardInterrupt:

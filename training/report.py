@@ -103,6 +103,7 @@ def error_model(cfg: Any) -> dict[str, Any]:
         "mount_error_m": cfg.mount_error_m,
         "perception_latency_frames": cfg.perception_latency_frames,
         "estimator": cfg.estimator,
+        "perception_model": cfg.perception_model,
     }
 
 

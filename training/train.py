@@ -43,6 +43,7 @@ import numpy as np
 from controllers.admittance import AdmittanceConfig
 from controllers.policy import AdmittancePolicy
 from inspect_env.config import from_mapping
+from inspect_env.depth_noise import NOISE_PRESETS
 from inspect_env.env import InspectSurfaceEnv
 from inspect_env.env_config import RewardWeights
 from inspect_env.errors import ConfigError, InspectEnvError
@@ -79,6 +80,8 @@ def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
     kw: dict[str, Any] = {"preset": args.preset, "include_depth": False, "noise": args.noise}
     if training and args.reward:
         kw["reward"] = from_mapping(RewardWeights, args.reward)
+    if training:
+        kw["perception_model"] = args.perception
     return kw
 
 
@@ -303,7 +306,15 @@ def build_parser() -> argparse.ArgumentParser:
     add("--checkpoint-every", type=int, default=20_000)
     add("--episode-s", type=float, default=8.0, help="training episode length [s]")
     add("--preset", choices=("randomised", "paper"), default="randomised")
-    add("--noise", choices=("ideal", "d405"), default="d405")
+    add("--noise", choices=tuple(NOISE_PRESETS), default="d405")
+    add(
+        "--perception",
+        choices=("pipeline", "surrogate"),
+        default="pipeline",
+        help="perception of the TRAINING envs: depth + estimator (default) or the fast "
+        "stand-in (inspect_env.perception_surrogate, ~4x the steps/s); evaluation always "
+        "uses the pipeline",
+    )
     add(
         "--reward",
         type=_reward_item,
