@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -33,6 +34,8 @@ from inspect_env import constants as C
 from inspect_env.config import require
 from inspect_env.errors import ActionError
 from inspect_env.frames import make_T
+from inspect_env.native import STATE_SIZE, NativeServoLoop
+from inspect_env.native import available as native_available
 from inspect_env.robot import RobotIndex, point_jacobian_base, site_T_world
 
 F = NDArray[np.float64]
@@ -114,6 +117,10 @@ class SpeedLServo:
         self._ctrl_ids = np.concatenate([idx.actuator_ids, idx.velocity_actuator_ids])
         self._jacp = np.zeros((3, model.nv))  # mj_jac buffers, reused every refresh
         self._jacr = np.zeros((3, model.nv))
+        self._native: NativeServoLoop | None = None
+        self._native_params: tuple[Any, F, F] | None = None  # (config, T_flange_tcp, dparams)
+        if native_available():
+            self._native = NativeServoLoop(model, data, idx, self._ctrl_ids)
         self.T_flange_tcp = make_T(np.eye(3), C.P_FLANGE_CAM_M)
         self.reset()
 
@@ -199,6 +206,83 @@ class SpeedLServo:
                 np.maximum(self._qd_goal - self.last_qd, -dqd), dqd
             )
             self.data.ctrl[self._ctrl_ids] = np.concatenate([self.last_qd, self.last_qd])
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()  # the C loop holds raw addresses: rebuilt on unpickling
+        state["_native"], state["_native_params"] = self._native is not None, None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        wanted, self._native = bool(self._native), None
+        if wanted and native_available():
+            self._native = NativeServoLoop(self.model, self.data, self.idx, self._ctrl_ids)
+
+    @property
+    def native(self) -> bool:
+        """True if :meth:`run` uses the C loop (``inspect_env.native``)."""
+        return self._native is not None
+
+    def run(self, n_steps: int) -> bool:
+        """Run ``n_steps`` physics steps with this servo in the C loop (``mj_step1``, the cycle
+        of :meth:`update`, ``mj_step2``); False, and nothing done, if it is not available."""
+        loop = self._native
+        if loop is None:
+            return False
+        st = loop.state
+        st[0:7] = (
+            self._time,
+            self._cycle,
+            1.0 if self._settled else 0.0,
+            self._accel,
+            self._cond_prev,
+            self.last_scale,
+            self.last_cond,
+        )
+        st[7:13], st[13:19], st[19:25], st[25:31] = (
+            self._target,
+            self._executed,
+            self.last_qd,
+            self._qd_goal,
+        )
+        st[31:STATE_SIZE] = self._inverse.ravel()
+        queue = np.array([[t, *tw, a] for t, tw, a in self._queue]).reshape(-1, 8)
+        used = loop.run(self._dparams(), self.config.ik_period_steps, queue, n_steps)
+        for _ in range(used):
+            self._queue.popleft()
+        self._time, self._cycle = float(st[0]), int(st[1])
+        self._settled, self._accel = bool(st[2]), float(st[3])
+        self._cond_prev, self.last_scale, self.last_cond = float(st[4]), float(st[5]), float(st[6])
+        self._target, self._executed = st[7:13].copy(), st[13:19].copy()
+        self.last_qd, self._qd_goal = st[19:25].copy(), st[25:31].copy()
+        self._inverse = st[31:STATE_SIZE].reshape(6, 6).copy()
+        return True
+
+    def _dparams(self) -> F:
+        """The C loop's parameter vector (layout in ``_native.c``), rebuilt when the config or
+        the TCP changes."""
+        cached = self._native_params
+        if cached is not None and cached[0] is self.config and cached[1] is self.T_flange_tcp:
+            return cached[2]
+        c = self.config
+        dp = np.array(
+            [
+                self._dt,
+                c.joint_speed_limit_radps,
+                c.joint_margin_rad,
+                c.joint_accel_limit_radps2,
+                c.dls_epsilon,
+                c.dls_lambda_max,
+                c.cond_slowdown,
+                c.cond_stop,
+                c.velocity_gain,
+                *self.T_flange_tcp[:3, 3],
+                *self._q_lo,
+                *self._q_hi,
+            ]
+        )
+        self._native_params = (c, self.T_flange_tcp, dp)
+        return dp
 
     def quiet_steps(self, limit: int) -> int:
         """How many of the next ``limit`` cycles :meth:`update` would leave the joint command

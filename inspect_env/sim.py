@@ -51,10 +51,14 @@ class ArmSim:
     def step(self, n_steps: int = 1) -> None:
         """Advance ``n_steps`` physics steps, the servo running every step.
 
-        Cycles in which the servo would not change the joint command (see
+        With the C loop built (:mod:`inspect_env.native`) the whole stretch runs in C. Otherwise
+        the Python servo runs, and cycles in which it would not change the joint command (see
         :meth:`SpeedLServo.quiet_steps`) run as one ``mj_step(nstep)`` call: the same physics,
         bit for bit, without a Python round trip per 2 ms step."""
         m, d, servo = self.model, self.data, self.servo
+        if servo.run(n_steps):  # the C loop (inspect_env.native), when built
+            mujoco.mj_kinematics(m, d)
+            return
         done = 0
         while done < n_steps:
             quiet = servo.quiet_steps(n_steps - done)
