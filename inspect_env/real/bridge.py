@@ -158,7 +158,8 @@ class Bridge:
         self.policy.reset()
         obs, info = env.reset()
         first = True
-        while self.duration_s is None or self._elapsed() < self.duration_s:
+        started = time.monotonic()  # the duration counts policy cycles, not the reset before
+        while self.duration_s is None or time.monotonic() - started < self.duration_s:
             action, policy_s = runner.act(obs, deadline if not first else 10 * deadline)
             if first and action is not None:
                 check_action(action)

@@ -70,7 +70,10 @@ def _bridge_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", required=True, help="controller address (the twin: 127.0.0.x)")
     p.add_argument("--policy", default="admittance", help="admittance | model.zip | module:attr")
     p.add_argument(
-        "--duration", type=float, default=None, help="run time [s] (default: until Ctrl-C)"
+        "--duration",
+        type=float,
+        default=None,
+        help="policy run time [s], counted from the first cycle (default: until Ctrl-C)",
     )
     p.add_argument("--log", default=None, help="JSON-lines log file (default: none)")
     p.add_argument("--dry-run", action="store_true", help="compute and log, send nothing")
