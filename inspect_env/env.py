@@ -54,7 +54,7 @@ from inspect_env.perception import NormalEstimate, PerceptionConfig, estimate_no
 from inspect_env.perception_surrogate import SurrogatePerception
 from inspect_env.raycast import RoiRaycaster
 from inspect_env.rewards import reward_terms, weighted_sum
-from inspect_env.robot import T_base_site, point_jacobian_base, site_T_world
+from inspect_env.robot import point_jacobian_base, site_T_world
 from inspect_env.scene import SceneIndex, apply_surface, build_model, place_surface
 from inspect_env.servo import ServoConfig
 from inspect_env.sim import ArmSim
@@ -116,8 +116,11 @@ class InspectSurfaceEnv(gym.Env):
         self._fusion = NormalFusion() if self.cfg.estimator == "fused" else None
         self._step_index = 0
         self._surface_geoms = frozenset(self.scene.geoms.values())
+        self._surface_geom_ids = np.array(sorted(self._surface_geoms))
         jnt = [self.model.dof_jntid[a] for a in self.sim.idx.dof_adr]
-        self._joint_range = self.model.jnt_range[jnt].T.copy()
+        lo, hi = self.model.jnt_range[jnt].T
+        self._joint_margin_range = (lo + 1e-3, hi - 1e-3)  # termination band
+        self._workspace = np.asarray(self.cfg.workspace_m, dtype=float)
 
     # --- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -337,17 +340,14 @@ class InspectSurfaceEnv(gym.Env):
             "perception_valid": bool(self._frames[0][0].valid),
             "collision": self._contact_with_surface(),
             "T_base_cam_true": T_to_pose(
-                T_base_site(self.data, self.sim.idx, self.sim.idx.site_camera)
+                self.sim.T_base_world @ site_T_world(self.data, self.sim.idx.site_camera)
             ),
         }
 
     def _contact_with_surface(self) -> bool:
-        surface = self._surface_geoms
-        for i in range(self.data.ncon):
-            c = self.data.contact[i]
-            if c.geom1 in surface or c.geom2 in surface:
-                return True
-        return False
+        if self.data.ncon == 0:
+            return False
+        return bool(np.isin(self.data.contact.geom, self._surface_geom_ids).any())
 
     def _termination(self, info: dict[str, Any]) -> tuple[bool, str]:
         if info["collision"]:
@@ -356,13 +356,13 @@ class InspectSurfaceEnv(gym.Env):
         self._lost_s = 0.0 if valid else self._lost_s + self.cfg.ctrl_dt_s
         if self.cfg.terminate_on_lost_view and self._lost_s > self.cfg.lost_view_timeout_s:
             return True, "surface lost from view"
-        q = self.sim.q()
-        lo, hi = self._joint_range
-        if np.any(q <= lo + 1e-3) or np.any(q >= hi - 1e-3):
+        q = self.data.qpos[self.sim.idx.qpos_adr]
+        lo, hi = self._joint_margin_range
+        if (q <= lo).any() or (q >= hi).any():
             return True, "joint limit"
         p = self._T_base_tcp[:3, 3]
-        box = np.asarray(self.cfg.workspace_m)
-        if np.any(p < box[:, 0]) or np.any(p > box[:, 1]):
+        box = self._workspace
+        if (p < box[:, 0]).any() or (p > box[:, 1]).any():
             return True, "workspace exit"
         return False, ""
 

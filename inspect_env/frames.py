@@ -14,6 +14,8 @@ Conventions (shared by every module):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -46,13 +48,14 @@ def rotvec_to_matrix(rotvec: ArrayLike) -> F:
 def matrix_to_rotvec(R: ArrayLike) -> F:
     """3x3 rotation matrix to its rotation vector [rad], angle in [0, pi]; stable near 0 and pi."""
     R = np.asarray(R, dtype=float)
-    cos_t = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
-    theta = float(np.arccos(cos_t))
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
+    cos_t = min(max((r00 + r11 + r22 - 1.0) / 2.0, -1.0), 1.0)
+    theta = math.acos(cos_t)
+    w = np.array([r21 - r12, r02 - r20, r10 - r01])
     if theta < 1e-6:
         return 0.5 * w
-    if np.pi - theta > 1e-4:
-        return theta / (2.0 * np.sin(theta)) * w
+    if math.pi - theta > 1e-4:
+        return theta / (2.0 * math.sin(theta)) * w
     # Near pi: the axis is the dominant column of (R + I) / 2 = a a^T.
     B = (R + np.eye(3)) / 2.0
     i = int(np.argmax(np.diag(B)))
@@ -141,17 +144,16 @@ def alignment_error(n_cam: ArrayLike) -> F:
     It is always perpendicular to ``z_cam``: roll about the optical axis is not an error.
     """
     n = np.asarray(n_cam, dtype=float)
-    n = n / np.linalg.norm(n)
-    target = -n
-    z = np.array([0.0, 0.0, 1.0])
-    axis = cross3(z, target)
-    s = float(np.linalg.norm(axis))
-    c = float(np.clip(np.dot(z, target), -1.0, 1.0))
-    angle = float(np.arctan2(s, c))
+    tx, ty, tz = (-(n / np.linalg.norm(n))).tolist()  # target = -n
+    # axis = z x target ~ (-ty, tx, 0); cos = z . target = tz (scalar arithmetic: ~4x faster)
+    s = math.sqrt(ty * ty + tx * tx)
+    c = min(max(tz, -1.0), 1.0)
+    angle = math.atan2(s, c)
     if s < 1e-12:
         # Aligned (zero error) or exactly reversed (pi about x, an arbitrary but fixed choice).
         return np.zeros(3) if c > 0 else np.array([np.pi, 0.0, 0.0])
-    return axis / s * angle
+    # z x target, term by term as cross3 (same signs of zero)
+    return np.array([0.0 * tz - ty, tx - 0.0 * tz, 0.0 * ty - 0.0 * tx]) / s * angle
 
 
 def angle_between_deg(u: ArrayLike, v: ArrayLike) -> float:

@@ -81,21 +81,25 @@ class NativeServoLoop:
         )
         self._jac = np.zeros(6 * model.nv)
         self.state = np.zeros(STATE_SIZE)
+        self._empty = np.zeros((0, 8))
+        self._fixed = (self.iparams.ctypes.data,)
+        self._state_jac = (self.state.ctypes.data, self._jac.ctypes.data)
 
-    def run(self, dparams: NDArray, ik_period: int, queue: NDArray, n_steps: int) -> int:
-        """``n_steps`` cycles from ``self.state``; returns the queue rows consumed."""
+    def run(self, dparams: NDArray, ik_period: int, queue: NDArray | None, n_steps: int) -> int:
+        """``n_steps`` cycles from ``self.state``; returns the queue rows consumed.
+        ``queue``: C-contiguous float64 ``(n, 8)`` rows, or None for none."""
         self.iparams[1] = ik_period
-        q = np.ascontiguousarray(queue, dtype=np.float64)
+        q = self._empty if queue is None else queue
         return int(
             self._run(
                 *self._mj,
                 *self._arrays,
-                self.iparams.ctypes.data,
+                *self._fixed,
                 dparams.ctypes.data,
-                self.state.ctypes.data,
+                self._state_jac[0],
                 q.ctypes.data,
                 len(q),
                 int(n_steps),
-                self._jac.ctypes.data,
+                self._state_jac[1],
             )
         )

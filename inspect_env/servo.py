@@ -230,32 +230,31 @@ class SpeedLServo:
         if loop is None:
             return False
         st = loop.state
-        st[0:7] = (
-            self._time,
-            self._cycle,
-            1.0 if self._settled else 0.0,
-            self._accel,
-            self._cond_prev,
-            self.last_scale,
-            self.last_cond,
+        head = (self._time, self._cycle, self._settled, self._accel, self._cond_prev)
+        st[:STATE_SIZE] = np.concatenate(
+            (
+                head,
+                (self.last_scale, self.last_cond),
+                self._target,
+                self._executed,
+                self.last_qd,
+                self._qd_goal,
+                self._inverse.ravel(),
+            )
         )
-        st[7:13], st[13:19], st[19:25], st[25:31] = (
-            self._target,
-            self._executed,
-            self.last_qd,
-            self._qd_goal,
-        )
-        st[31:STATE_SIZE] = self._inverse.ravel()
-        queue = np.array([[t, *tw, a] for t, tw, a in self._queue]).reshape(-1, 8)
+        queue = None
+        if self._queue:
+            queue = np.array([(t, *tw, a) for t, tw, a in self._queue], dtype=np.float64)
         used = loop.run(self._dparams(), self.config.ik_period_steps, queue, n_steps)
         for _ in range(used):
             self._queue.popleft()
-        self._time, self._cycle = float(st[0]), int(st[1])
-        self._settled, self._accel = bool(st[2]), float(st[3])
-        self._cond_prev, self.last_scale, self.last_cond = float(st[4]), float(st[5]), float(st[6])
-        self._target, self._executed = st[7:13].copy(), st[13:19].copy()
-        self.last_qd, self._qd_goal = st[19:25].copy(), st[25:31].copy()
-        self._inverse = st[31:STATE_SIZE].reshape(6, 6).copy()
+        out = st.copy()  # the attributes below are views of this copy, not of the C state
+        self._time, cycle, settled, self._accel, self._cond_prev = out[:5].tolist()
+        self._cycle, self._settled = int(cycle), bool(settled)
+        self.last_scale, self.last_cond = float(out[5]), float(out[6])
+        self._target, self._executed = out[7:13], out[13:19]
+        self.last_qd, self._qd_goal = out[19:25], out[25:31]
+        self._inverse = out[31:STATE_SIZE].reshape(6, 6)
         return True
 
     def _dparams(self) -> F:

@@ -47,6 +47,10 @@ class ArmSim:
         mujoco.mj_resetData(self.model, self.data)
         self.servo.reset()
         set_joint_positions(self.model, self.data, self.idx, np.asarray(q, dtype=float))
+        # The base is fixed in the world: its inverse pose, once (same bits every step).
+        self._T_base_world = invert_T(site_T_world(self.data, self.idx.site_base))
+        self._jacp = np.zeros((3, self.model.nv))
+        self._jacr = np.zeros((3, self.model.nv))
 
     def step(self, n_steps: int = 1) -> None:
         """Advance ``n_steps`` physics steps, the servo running every step.
@@ -74,6 +78,11 @@ class ArmSim:
         mujoco.mj_kinematics(m, d)  # leave poses consistent with qpos for readers
 
     @property
+    def T_base_world(self) -> F:
+        """Inverse pose of the (fixed) base in the world (4x4), computed at reset."""
+        return self._T_base_world
+
+    @property
     def time_s(self) -> float:
         return float(self.data.time)
 
@@ -85,7 +94,7 @@ class ArmSim:
 
     def T_base_tcp(self) -> F:
         """Pose of the active TCP in the base frame (4x4)."""
-        return invert_T(site_T_world(self.data, self.idx.site_base)) @ self.servo.tcp_T_world()
+        return self._T_base_world @ self.servo.tcp_T_world()
 
     def tcp_pose_base(self) -> F:
         """RTDE-style actual TCP pose (x, y, z, rx, ry, rz) [m, rad] in the base frame."""
@@ -93,5 +102,6 @@ class ArmSim:
 
     def tcp_twist_base(self) -> F:
         """RTDE-style actual TCP speed (v, w) [m/s, rad/s] in the base frame, from joint speeds."""
-        J = point_jacobian_base(self.model, self.data, self.idx, self.servo.tcp_T_world()[:3, 3])
+        p = self.servo.tcp_T_world()[:3, 3]
+        J = point_jacobian_base(self.model, self.data, self.idx, p, self._jacp, self._jacr)
         return J @ self.qd()
