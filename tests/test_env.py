@@ -20,12 +20,19 @@ def lite():
     env.close()
 
 
-@pytest.mark.parametrize("env_id", ["InspectSurface-v0", "InspectSurfaceLite-v0"])
-def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id):
+@pytest.mark.parametrize(
+    "env_id, kwargs",
+    [
+        ("InspectSurface-v0", {}),
+        ("InspectSurfaceLite-v0", {}),
+        ("InspectSurfaceLite-v0", {"perception_model": "surrogate"}),
+    ],
+)
+def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, kwargs):
     from gymnasium.utils.env_checker import check_env as gym_check
     from stable_baselines3.common.env_checker import check_env as sb3_check
 
-    env = gym.make(env_id)
+    env = gym.make(env_id, **kwargs)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         gym_check(env.unwrapped, skip_render_check=True)
