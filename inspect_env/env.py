@@ -249,7 +249,7 @@ class InspectSurfaceEnv(gym.Env):
     def _perceive(self) -> Frame:
         """Capture a frame now (see ``Frame``)."""
         if self._surrogate is not None:
-            R_wc, p_wc, dist, n_world = self._axis_hit()
+            R_wc, dist, n_world = self._axis_hit()
             hit = None if n_world is None else np.array([0.0, 0.0, dist])
             n_cam = None if n_world is None else R_wc.T @ n_world
             est = self._surrogate.estimate(
@@ -284,10 +284,10 @@ class InspectSurfaceEnv(gym.Env):
         self._twist_base = self.sim.tcp_twist_base()
         self._hit = None  # the optical axis' hit, computed once when first asked for
 
-    def _axis_hit(self) -> tuple[NDArray, NDArray, float, NDArray | None]:
-        """``(R_world_cam, p_world_cam, distance, n_world)`` of the true camera's optical axis
-        and the surface now; ``n_world`` (the analytic normal at the hit) is None, and the
-        distance NaN, when the axis misses the surface."""
+    def _axis_hit(self) -> tuple[NDArray, float, NDArray | None]:
+        """``(R_world_cam, distance, n_world)`` of the true camera's optical axis and the
+        surface now; ``n_world`` (the analytic normal at the hit) is None, and the distance
+        NaN, when the axis misses the surface."""
         if self._hit is None:
             T_world_cam = site_T_world(self.data, self.sim.idx.site_camera)
             R_wc, p_wc = T_world_cam[:3, :3], T_world_cam[:3, 3]
@@ -299,7 +299,7 @@ class InspectSurfaceEnv(gym.Env):
                 R_ws = quat_to_matrix(self.data.mocap_quat[self.scene.mocap_id])
                 p_local = R_ws.T @ (p_wc + dist * z - self.data.mocap_pos[self.scene.mocap_id])
                 n_world = R_ws @ normal_local(self.episode.surface, p_local)
-            self._hit = (R_wc, p_wc, float(dist) if n_world is not None else float("nan"), n_world)
+            self._hit = (R_wc, float(dist) if n_world is not None else float("nan"), n_world)
         return self._hit
 
     def _observation(self) -> dict[str, NDArray]:
@@ -318,7 +318,7 @@ class InspectSurfaceEnv(gym.Env):
         )
 
     def _truth(self) -> dict[str, Any]:
-        R_wc, _, dist, n_world = self._axis_hit()
+        R_wc, dist, n_world = self._axis_hit()
         on_surface = n_world is not None
         err, n_cam, standoff = float("nan"), np.full(3, np.nan), float("nan")
         if n_world is not None:

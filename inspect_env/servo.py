@@ -118,7 +118,7 @@ class SpeedLServo:
         self._jacp = np.zeros((3, model.nv))  # mj_jac buffers, reused every refresh
         self._jacr = np.zeros((3, model.nv))
         self._native: NativeServoLoop | None = None
-        self._native_params: tuple[Any, F, F] | None = None  # (config, T_flange_tcp, dparams)
+        self._native_params: tuple[Any, F, F] | None = None  # (config, TCP offset, dparams)
         if native_available():
             self._native = NativeServoLoop(model, data, idx, self._ctrl_ids)
         self.T_flange_tcp = make_T(np.eye(3), C.P_FLANGE_CAM_M)
@@ -260,8 +260,8 @@ class SpeedLServo:
     def _dparams(self) -> F:
         """The C loop's parameter vector (layout in ``_native.c``), rebuilt when the config or
         the TCP changes."""
-        cached = self._native_params
-        if cached is not None and cached[0] is self.config and cached[1] is self.T_flange_tcp:
+        cached, p_tcp = self._native_params, self.T_flange_tcp[:3, 3]
+        if cached is not None and cached[0] is self.config and (cached[1] == p_tcp).all():
             return cached[2]
         c = self.config
         dp = np.array(
@@ -280,7 +280,7 @@ class SpeedLServo:
                 *self._q_hi,
             ]
         )
-        self._native_params = (c, self.T_flange_tcp, dp)
+        self._native_params = (c, p_tcp.copy(), dp)
         return dp
 
     def quiet_steps(self, limit: int) -> int:
@@ -318,8 +318,8 @@ class SpeedLServo:
         cond = s[0] / max(s[-1], 1e-12)
         scale = 1.0
         if cond > cfg.cond_slowdown and cond >= self._cond_prev:
-            scale = min(max((cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slowdown), 0.0), 1.0)
-            scale = float(scale)
+            ramp = (cfg.cond_stop - cond) / (cfg.cond_stop - cfg.cond_slowdown)
+            scale = float(min(max(ramp, 0.0), 1.0))
         self._cond_prev, self.last_cond, self.last_scale = cond, cond, scale
         self._inverse = (Vt.T * (scale * s / (s**2 + lam2))) @ U.T
 

@@ -40,6 +40,8 @@ class ArmSim:
         self.idx = RobotIndex.of(self.model)
         self.servo = SpeedLServo(self.model, self.data, self.idx, servo_config)
         self.sim_dt = float(self.model.opt.timestep)
+        self._jacp = np.zeros((3, self.model.nv))  # mj_jac buffers of tcp_twist_base
+        self._jacr = np.zeros((3, self.model.nv))
         self.reset_to(self.model.key_qpos[self.idx.home_key][self.idx.qpos_adr])
 
     def reset_to(self, q: ArrayLike) -> None:
@@ -49,8 +51,6 @@ class ArmSim:
         set_joint_positions(self.model, self.data, self.idx, np.asarray(q, dtype=float))
         # The base is fixed in the world: its inverse pose, once (same bits every step).
         self._T_base_world = invert_T(site_T_world(self.data, self.idx.site_base))
-        self._jacp = np.zeros((3, self.model.nv))
-        self._jacr = np.zeros((3, self.model.nv))
 
     def step(self, n_steps: int = 1) -> None:
         """Advance ``n_steps`` physics steps, the servo running every step.
