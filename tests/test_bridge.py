@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from controllers.policy import AdmittancePolicy
+from inspect_env.errors import ConfigError
 from inspect_env.real.arm import ArmBackend, ArmReading, RtdeArm, RtdeArmConfig
 from inspect_env.real.bridge import (
     EXIT_INTERRUPT,
@@ -90,6 +91,7 @@ def _run(
     duration_s: float,
     during: Callable[[TwinProcess], None] | None = None,
     dry_run: bool = False,
+    estimator: str = "raw",
 ) -> Run:
     """Twin + bridge on 127.0.0.(30+k); ``during(twin)`` runs in a thread 1 s in."""
     log = io.StringIO()
@@ -100,7 +102,13 @@ def _run(
         arm = RtdeArm(_host(k), RtdeArmConfig(dry_run=dry_run)).connect()
         camera = TwinCamera(SCENE, lambda: arm.read().q)
         camera.check_scene(_host(k))
-        env = RealInspectEnv(arm, camera.start(), supervisor=Supervisor(LIMITS), dry_run=dry_run)
+        env = RealInspectEnv(
+            arm,
+            camera.start(),
+            supervisor=Supervisor(LIMITS),
+            dry_run=dry_run,
+            estimator=estimator,
+        )
 
         def fault() -> None:
             time.sleep(1.0)
@@ -168,11 +176,12 @@ def _sim_convergence_s(duration_s: float) -> float:
     return convergence_time_s(t, e)
 
 
-def test_admittance_through_the_bridge_converges_like_the_simulated_env() -> None:
+@pytest.mark.parametrize("k, estimator", [(0, "raw"), (9, "fused")])
+def test_admittance_through_the_bridge_converges_like_the_simulated_env(k, estimator) -> None:
     from training.metrics import convergence_time_s
 
     duration = 9.0
-    run = _run(0, AdmittancePolicy(), duration)
+    run = _run(k, AdmittancePolicy(), duration, estimator=estimator)
     assert run.result.exit_code == EXIT_OK, run.result.message
     cyc = _cycles(run.records)
     t = [r["t_s"] - cyc[0]["t_s"] for r in cyc]
@@ -309,13 +318,16 @@ class _StillArm(ArmBackend):
         pass
 
 
-def test_real_env_has_the_simulated_spaces_and_a_valid_observation() -> None:
+@pytest.mark.parametrize("estimator", ["raw", "fused"])
+def test_real_env_has_the_simulated_spaces_and_a_valid_observation(estimator) -> None:
     from inspect_env.env import InspectSurfaceEnv
 
     arm: _StillArm | None = None
     camera = TwinCamera(SCENE, lambda: arm.read().q if arm else np.zeros(6), fps=90)
     arm = _StillArm(camera)
-    env = RealInspectEnv(arm, camera.start())
+    with pytest.raises(ConfigError, match="estimator"):
+        RealInspectEnv(arm, camera, estimator="kalman")
+    env = RealInspectEnv(arm, camera.start(), estimator=estimator)
     sim = InspectSurfaceEnv(preset="paper", include_depth=False)
     assert env.observation_space == sim.observation_space
     assert env.action_space == sim.action_space
@@ -329,3 +341,19 @@ def test_real_env_has_the_simulated_spaces_and_a_valid_observation() -> None:
     assert terminated and info["sent"]["kind"] == "speedStop" and not arm.sent[-1].any()
     env.close()
     sim.close()
+
+
+def test_the_fused_estimator_folds_in_frames_on_the_real_env_path() -> None:
+    arm: _StillArm | None = None
+    camera = TwinCamera(SCENE, lambda: arm.read().q if arm else np.zeros(6), fps=90)
+    arm = _StillArm(camera)
+    env = RealInspectEnv(arm, camera.start(), estimator="fused")
+    obs, info = env.reset()
+    for _ in range(5):
+        obs = env.observe()
+    fusion = env._fusion
+    assert fusion is not None and fusion.estimate.n_fused == 6
+    # A still camera over a plane: the fused normal is the frames' own, averaged.
+    raw = env._frame.estimate.normal
+    assert np.degrees(np.arccos(np.clip(raw @ obs["normal_cam"], -1, 1))) < 0.5
+    env.close()

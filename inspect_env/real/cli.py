@@ -84,6 +84,12 @@ def _bridge_parser() -> argparse.ArgumentParser:
     p.add_argument("--v-max", type=float, default=SupervisorConfig.v_max_mps, help="[m/s]")
     p.add_argument("--keyboard", action="store_true", help="operator keys on stdin")
     p.add_argument(
+        "--estimator",
+        choices=["raw", "fused"],
+        default="raw",
+        help="per-frame normal estimates (default) or the base-frame fused estimate",
+    )
+    p.add_argument(
         "--servo",
         choices=["rtde", "moveit"],
         default="rtde",
@@ -125,7 +131,13 @@ def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
         raise
     operator = KeyboardOperator() if args.keyboard else None
     env = RealInspectEnv(
-        arm, camera, operator, sup, include_depth=needs_depth, dry_run=args.dry_run
+        arm,
+        camera,
+        operator,
+        sup,
+        include_depth=needs_depth,
+        dry_run=args.dry_run,
+        estimator=args.estimator,
     )
     return Bridge(env, policy, log, args.duration)
 

@@ -12,6 +12,12 @@ about the camera, converted to base with the live TCP pose) or speedStop, then w
 next frame and observe. The reward is 0 (no ground truth on a real arm); ``terminated`` means
 the supervisor ended the run (``info["decision"]`` says why). ``info["record"]`` is the cycle's
 log record. Time-outs are the caller's (the bridge's ``--duration``).
+
+``estimator="fused"`` (bridge ``--estimator fused``) feeds the observation, the supervisor and
+the log with :class:`inspect_env.fusion.NormalFusion` instead of the frame's own estimate, as the
+simulated env does: each frame is placed in the base frame at the camera pose of its capture
+(the pose read after the frame, moved back by the measured twist over the frame's age) and the
+fused surface is expressed for the pose read now.
 """
 
 from __future__ import annotations
@@ -24,7 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.env import ACTION_SCALE
+from inspect_env.errors import ConfigError
+from inspect_env.frames import make_T, pose_to_T, rotvec_to_matrix
+from inspect_env.fusion import NormalFusion
 from inspect_env.observation import ObservationConfig, build_observation, observation_space
+from inspect_env.perception import NormalEstimate
 from inspect_env.real.arm import ArmBackend, ArmReading
 from inspect_env.real.camera import CameraBackend, DepthFrame
 from inspect_env.real.operator_input import OperatorInput, ProgrammaticOperator
@@ -48,8 +58,13 @@ class RealInspectEnv(gym.Env):
         supervisor: Supervisor | None = None,
         include_depth: bool = False,
         dry_run: bool = False,
+        estimator: str = "raw",
     ) -> None:
+        if estimator not in ("raw", "fused"):
+            raise ConfigError(f"estimator must be 'raw' or 'fused', got {estimator!r}")
         self.arm, self.camera = arm, camera
+        self._fusion = NormalFusion() if estimator == "fused" else None
+        self._estimate: NormalEstimate | None = None
         self.operator = operator or ProgrammaticOperator()
         self.supervisor = supervisor or Supervisor()
         self.dry_run = dry_run
@@ -67,19 +82,29 @@ class RealInspectEnv(gym.Env):
         super().reset(seed=seed)
         self.supervisor.reset()
         self._prev_action = np.zeros(6)
+        if self._fusion is not None:
+            self._fusion.reset()
         return self.observe(), self.cycle_info()
 
     def observe(self) -> dict[str, NDArray]:
         self._frame = self.camera.frame()
         self._reading = self.arm.read()
+        read_at = time.monotonic()
         self._operator_cmd = self.operator.command()
+        self._estimate = self._frame.estimate
+        if self._fusion is not None:
+            T_now = pose_to_T(self._reading.tcp_pose_base)
+            age = max(read_at - self._frame.stamp_s, 0.0)
+            v, w = np.asarray(self._reading.tcp_twist_base, dtype=float).reshape(2, 3)
+            T_cap = make_T(rotvec_to_matrix(-w * age) @ T_now[:3, :3], T_now[:3, 3] - v * age)
+            fused = self._fusion.update(self._frame.estimate, T_cap, self._frame.stamp_s)
+            self._estimate = fused.in_camera(T_now, read_at)
         return self._last_obs()
 
     def cycle_info(self) -> dict[str, Any]:
-        f, r = self._frame, self._reading
-        if f is None or r is None:
+        f, r, est = self._frame, self._reading, self._estimate
+        if f is None or r is None or est is None:
             return {}
-        est = f.estimate
         return {
             "obs": {
                 "stamp_s": round(r.stamp_s, 4),
@@ -96,8 +121,7 @@ class RealInspectEnv(gym.Env):
 
     def inputs(self, reading: ArmReading, policy_s: float) -> CycleInputs:
         """The supervisor's inputs for the observation last returned and ``reading``."""
-        f = self._frame
-        est = f.estimate if f is not None else None
+        f, est = self._frame, self._estimate
         valid = bool(est is not None and est.valid)
         return CycleInputs(
             t_s=time.monotonic(),
@@ -180,13 +204,13 @@ class RealInspectEnv(gym.Env):
         return obs, 0.0, False, False, {**self.cycle_info(), **record}
 
     def _last_obs(self) -> dict[str, NDArray]:
-        f, r = self._frame, self._reading
-        if f is None or r is None:
+        f, r, est = self._frame, self._reading, self._estimate
+        if f is None or r is None or est is None:
             raise RuntimeError("step() before reset()")
         depth = f.depth_m if self.obs_cfg.include_depth else None
         return build_observation(
             self.obs_cfg,
-            f.estimate,
+            est,
             r.tcp_pose_base,
             r.tcp_twist_base,
             self._operator_cmd,
