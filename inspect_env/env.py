@@ -280,8 +280,7 @@ class InspectSurfaceEnv(gym.Env):
 
     def _read_arm(self) -> None:
         """The TCP pose and twist for this control step, read once (as RTDE state would be)."""
-        self._T_base_tcp = self.sim.T_base_tcp()
-        self._twist_base = self.sim.tcp_twist_base()
+        self._T_base_tcp, self._twist_base = self.sim.tcp_state_base()
         self._hit = None  # the optical axis' hit, computed once when first asked for
 
     def _axis_hit(self) -> tuple[NDArray, float, NDArray | None]:

@@ -53,7 +53,8 @@ _BOUNDS: dict[str, tuple[float, float, int]] = {
 _SIZES = {key: n for key, (_, _, n) in _BOUNDS.items()}
 _LO = np.concatenate([np.full(n, lo) for lo, _, n in _BOUNDS.values()])
 _HI = np.concatenate([np.full(n, hi) for _, hi, n in _BOUNDS.values()])
-_SPLITS = np.cumsum(list(_SIZES.values()))[:-1]
+_ENDS = np.cumsum(list(_SIZES.values())).tolist()
+_SLICES = {key: slice(end - n, end) for (key, n), end in zip(_SIZES.items(), _ENDS, strict=True)}
 
 
 @dataclass(frozen=True)
@@ -130,6 +131,6 @@ def build_observation(
         raise ValueError(f"observation entries have sizes {sizes}, expected {_SIZES}")
     flat[np.isnan(flat)] = 0.0
     values = np.minimum(np.maximum(flat, _LO), _HI).astype(np.float32)
-    for key, part in zip(_BOUNDS, np.split(values, _SPLITS), strict=True):
-        obs[key] = part
+    for key, part in _SLICES.items():
+        obs[key] = values[part]
     return obs

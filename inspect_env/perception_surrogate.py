@@ -104,9 +104,10 @@ class SurrogatePerception:
         if float(n @ p) > 0:  # the analytic normal may point away from the camera
             n = -n
         den = self._rays @ n
-        with np.errstate(divide="ignore", invalid="ignore"):
-            z = np.where(den < -1e-9, float(n @ p) / den, 0.0)
-        depth = z.reshape(self._grid, self._grid)
+        front = den < -1e-9  # rays that meet the plane's front face
+        depth = np.zeros(self._rays.shape[0])
+        depth[front] = float(n @ p) / den[front]
+        depth = depth.reshape(self._grid, self._grid)
         noisy = apply_depth_noise(depth, self.intrinsics, self._noise(noise), rng, episode_error)
         ok = noisy.ravel() > 0
         count = int(np.count_nonzero(ok))

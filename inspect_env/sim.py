@@ -96,12 +96,19 @@ class ArmSim:
         """Pose of the active TCP in the base frame (4x4)."""
         return self._T_base_world @ self.servo.tcp_T_world()
 
+    def tcp_state_base(self) -> tuple[F, F]:
+        """``(T_base_tcp(), tcp_twist_base())`` from one TCP pose (the env reads both a step)."""
+        T_world_tcp = self.servo.tcp_T_world()
+        return self._T_base_world @ T_world_tcp, self._twist_at(T_world_tcp[:3, 3])
+
     def tcp_pose_base(self) -> F:
         """RTDE-style actual TCP pose (x, y, z, rx, ry, rz) [m, rad] in the base frame."""
         return T_to_pose(self.T_base_tcp())
 
     def tcp_twist_base(self) -> F:
         """RTDE-style actual TCP speed (v, w) [m/s, rad/s] in the base frame, from joint speeds."""
-        p = self.servo.tcp_T_world()[:3, 3]
-        J = point_jacobian_base(self.model, self.data, self.idx, p, self._jacp, self._jacr)
-        return J @ self.qd()
+        return self._twist_at(self.servo.tcp_T_world()[:3, 3])
+
+    def _twist_at(self, p_world: F) -> F:
+        J = point_jacobian_base(self.model, self.data, self.idx, p_world, self._jacp, self._jacr)
+        return J @ self.data.qvel[self.idx.dof_adr]
