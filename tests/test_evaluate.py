@@ -217,6 +217,17 @@ def test_image_flag_uses_the_rendered_depth_env(tmp_path):
     assert r["env"]["image"] is True and r["env"]["options"]["include_depth"] is True
 
 
+def test_perception_flag_runs_the_surrogate_and_refuses_it_with_an_image(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["--scenario", "paper-15", "--episodes", "1", "--duration", "0.5", "--no-plots"]
+    assert ev.main([*argv, "--perception", "surrogate", "--out", str(out)]) == 0
+    r = _results(out, "paper-15")
+    assert r["env"]["error_model"]["perception_model"] == "surrogate"
+    never = tmp_path / "never"
+    assert ev.main([*argv, "--perception", "surrogate", "--image", "--out", str(never)]) == 2
+    assert "drop --image" in capsys.readouterr().err and not never.exists()
+
+
 @pytest.mark.parametrize("scenario", ["paper-15", "paper-40"])
 def test_mujoco_run_agrees_with_the_1dof_reference(tmp_path, scenario):
     """Issue 6's check: with the camera error model off, RMS <= 1 deg over the run and the

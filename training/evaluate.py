@@ -287,13 +287,14 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], Any, Path]:
         raise InspectEnvError(f"--episodes must be >= 1, got {args.episodes}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise InspectEnvError(f"--duration must be a number of seconds > 0, got {args.duration}")
-    if args.perception == "surrogate" and args.image:
-        raise InspectEnvError("--perception surrogate makes no depth image: drop --image")
     model = None
     if args.policy != "admittance":
         from training.policies import load_model
 
         model = load_model(Path(args.policy))
+    if args.perception == "surrogate" and (args.image or (model is not None and model.needs_image)):
+        why = "drop --image" if args.image else "this policy needs the depth image"
+        raise InspectEnvError(f"--perception surrogate makes no depth image: {why}")
     out = args.out or Path("results") / time.strftime("%Y%m%d-%H%M%S")
     return scenarios, model, R.prepare_out_dir(out)
 
@@ -322,12 +323,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_BAD_INPUT
     image = bool(args.image or (model is not None and model.needs_image))
     make_policy, desc = _policy_factory(model)
-    if args.perception == "surrogate" and image:
-        print(
-            "inspect-env eval: error: --perception surrogate: this policy needs the depth image",
-            file=sys.stderr,
-        )
-        return EXIT_BAD_INPUT
     print(
         f"{R.run_header(desc, args.noise, image, out)}, estimator {args.estimator}, "
         f"perception {args.perception}",
