@@ -197,3 +197,10 @@ def test_shipped_policy_loads() -> None:
     loaded = load_model(path)
     assert loaded.residual is not None and loaded.algorithm == "SAC" and not loaded.needs_image
     assert path.stat().st_size < 3_000_000
+
+
+def test_surrogate_perception_applies_to_training_envs_only():
+    args = train.parse_args(["--perception", "surrogate"])
+    assert train.env_kwargs(args, training=True)["perception_model"] == "surrogate"
+    assert "perception_model" not in train.env_kwargs(args, training=False)  # evaluation: pipeline
+    assert train.env_kwargs(train.parse_args([]), training=True)["perception_model"] == "pipeline"
