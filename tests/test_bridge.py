@@ -357,3 +357,12 @@ def test_the_fused_estimator_folds_in_frames_on_the_real_env_path() -> None:
     raw = env._frame.estimate.normal
     assert np.degrees(np.arccos(np.clip(raw @ obs["normal_cam"], -1, 1))) < 0.5
     env.close()
+
+
+def test_the_bridge_loads_the_range_calibrated_controller_by_name() -> None:
+    from controllers.range_calibration import RangeCalibratedPolicy
+    from inspect_env.real.cli import load_policy
+
+    policy, needs_depth = load_policy("admittance-rangecal", 1 / 60)
+    assert isinstance(policy, RangeCalibratedPolicy) and not needs_depth
+    assert policy.ctrl_dt_s == pytest.approx(1 / 60)

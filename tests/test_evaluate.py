@@ -250,3 +250,10 @@ def test_mujoco_run_agrees_with_the_1dof_reference(tmp_path, scenario):
     assert ep["convergence_rel_diff_1dof"] <= 0.15
     assert ep["success"] and ep["convergence_time_s"] is not None
     assert load_human_trials().size == 10
+
+
+def test_the_range_calibrated_controller_runs_through_the_harness(tmp_path):
+    out = tmp_path / "run"
+    argv = ["--scenario", "paper-15", "--episodes", "1", "--duration", "0.5", "--no-plots"]
+    assert ev.main([*argv, "--policy", "admittance-rangecal", "--out", str(out)]) == 0
+    assert _results(out, "paper-15")["policy"] == "admittance-rangecal"

@@ -46,6 +46,7 @@ from training.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scena
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
 PolicyFactory = Callable[[Scenario, float], Policy]
+NAMED_POLICIES = ("admittance", "admittance-rangecal")
 
 
 # --- one episode -------------------------------------------------------------------------------
@@ -240,8 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--policy",
         default="admittance",
-        metavar="admittance|PATH",
-        help="the admittance controller (default) or a stable-baselines3 .zip",
+        metavar="admittance|admittance-rangecal|PATH",
+        help="the admittance controller (default), the controller with the experimental range "
+        "calibration (controllers/range_calibration.py) or a stable-baselines3 .zip",
     )
     p.add_argument(
         "--out",
@@ -288,7 +290,7 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], Any, Path]:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise InspectEnvError(f"--duration must be a number of seconds > 0, got {args.duration}")
     model = None
-    if args.policy != "admittance":
+    if args.policy not in NAMED_POLICIES:
         from training.policies import load_model
 
         model = load_model(Path(args.policy))
@@ -299,9 +301,14 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], Any, Path]:
     return scenarios, model, R.prepare_out_dir(out)
 
 
-def _policy_factory(model: Any) -> tuple[PolicyFactory, Any]:
-    """``(make_policy(scenario, ctrl_dt_s), description)``: the scenario's admittance controller,
-    or the saved model (residual models on top of the scenario's controller)."""
+def _policy_factory(model: Any, name: str = "admittance") -> tuple[PolicyFactory, Any]:
+    """``(make_policy(scenario, ctrl_dt_s), description)``: the scenario's admittance controller
+    (``name``: one of ``NAMED_POLICIES``), or the saved model (residual models on top of the
+    scenario's controller)."""
+    if model is None and name == "admittance-rangecal":
+        from controllers.range_calibration import RangeCalibratedPolicy
+
+        return (lambda sc, dt: RangeCalibratedPolicy(sc.controller, dt)), name
     if model is None:
         return (lambda sc, dt: AdmittancePolicy(sc.controller, dt)), "admittance"
     from training.policies import ModelPolicy
@@ -322,7 +329,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"inspect-env eval: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     image = bool(args.image or (model is not None and model.needs_image))
-    make_policy, desc = _policy_factory(model)
+    make_policy, desc = _policy_factory(model, args.policy)
     print(
         f"{R.run_header(desc, args.noise, image, out)}, estimator {args.estimator}, "
         f"perception {args.perception}",

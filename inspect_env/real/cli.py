@@ -29,11 +29,16 @@ from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
 
 def load_policy(spec: str, ctrl_dt_s: float) -> tuple[Any, bool]:
-    """``(policy, needs_depth)`` for ``admittance``, a ``.zip`` model or ``module:attr``."""
+    """``(policy, needs_depth)`` for ``admittance``, ``admittance-rangecal``, a ``.zip`` model or
+    ``module:attr``."""
     from controllers.policy import AdmittancePolicy, Policy
 
     if spec == "admittance":
         return AdmittancePolicy(ctrl_dt_s=ctrl_dt_s), False
+    if spec == "admittance-rangecal":  # experimental: controllers/range_calibration.py
+        from controllers.range_calibration import RangeCalibratedPolicy
+
+        return RangeCalibratedPolicy(ctrl_dt_s=ctrl_dt_s), False
     if spec.endswith(".zip"):
         from training.policies import ModelPolicy, load_model
 
@@ -68,7 +73,11 @@ def _ctrl_c_raises() -> None:
 def _bridge_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="inspect-env bridge", description=__doc__.split("\n")[0])
     p.add_argument("--robot", required=True, help="controller address (the twin: 127.0.0.x)")
-    p.add_argument("--policy", default="admittance", help="admittance | model.zip | module:attr")
+    p.add_argument(
+        "--policy",
+        default="admittance",
+        help="admittance | admittance-rangecal (experimental) | model.zip | module:attr",
+    )
     p.add_argument(
         "--duration",
         type=float,

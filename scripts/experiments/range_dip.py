@@ -14,12 +14,11 @@ Measured (seeds 0-29, medians): ``--near 0.15``: A 0.18 deg, B 0.09, extrapolate
 true hit point slides on curved surfaces (the true camera is off the nominal TCP by the mount
 error), up to 0.56 deg on a sphere.
 
-A closed-loop version (calibrate once converged, then align on ``n - Z c``) was tried and not
-kept: holding still for the two averages interrupts the controller's slow final convergence
-(on the seed inspected the mean estimate was still 0.24 deg off the axis at 7.6 s), so within
-a 15 s episode it ended little better than the plain controller (median 0.15 vs ~0.19 deg on
-seeds 0-11, one concave case worse). A version that keeps aligning during the holds would
-average in the base frame (TCP pose), as ``inspect_env.fusion`` does.
+A closed-loop version that held still for the two averages interrupted the controller's slow
+final convergence (on the seed inspected the mean estimate was still 0.24 deg off the axis at
+7.6 s) and ended little better than the plain controller. The kept version
+(``controllers/range_calibration.py``, ``--policy admittance-rangecal``) keeps aligning during a
+continuous dip and fits the frames in the base frame instead.
 """
 
 from __future__ import annotations

@@ -1,0 +1,158 @@
+"""Experimental: the admittance controller plus a range calibration of the stereo bias.
+
+Why: what is left of the final alignment error is the D405's per-episode stereo calibration
+error, a tilt of every plane it sees that is fixed in the camera and grows with range (a
+disparity error linear across the image tilts a plane by ``Z g / B``). Averaging frames at one
+standoff cannot see it (README, "Fusing normals over time"); changing the range can.
+
+How: once the estimated error is below ``start_deg``, the camera dips along its optical axis
+to ``near_m`` and comes back (at ``speed_mps``) while the admittance law keeps aligning. Each
+valid frame gives the estimated normal in the base frame ``R n_cam`` (``R`` the TCP pose of the
+frame before, the frame's capture time under the one-frame perception latency) and the range
+``Z`` (the pivot's depth). The model ``R n_cam = n + Z R c`` (true normal ``n`` in base; bias
+per metre ``c`` fixed in the camera; ``R`` nearly constant over the dip) is fitted by least
+squares; from then on the policy aligns on ``normalize(n_cam - Z c)``.
+
+Guards: fewer than ``min_frames`` valid frames, a range span under half the dip, or a bias over
+``max_bias_deg`` at the far standoff drop the calibration (``calibrated`` False; the policy goes
+on uncorrected). An operator command before the calibration is done cancels it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from controllers.admittance import AdmittanceConfig
+from controllers.policy import AdmittancePolicy, Observation
+from inspect_env.config import require
+from inspect_env.constants import ACTION_LINEAR_SCALE_MPS
+from inspect_env.frames import alignment_error, rotvec_to_matrix
+
+F = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RangeCalibrationConfig:
+    """Parameters of the calibration dip (SI units)."""
+
+    start_deg: float = 2.0  # estimated error (low-passed 0.3 s) below which the dip starts
+    near_m: float = 0.10  # turning range; the D405 sees from 0.07 m at 424x240
+    speed_mps: float = 0.06  # along the optical axis; with the law's own motion under 0.1 m/s
+    min_frames: int = 60  # valid frames needed for the fit
+    max_bias_deg: float = 1.0  # a larger fitted bias at the far standoff is rejected
+
+    def __post_init__(self) -> None:
+        require(self.start_deg > 0, f"start_deg must be > 0, got {self.start_deg}")
+        require(0.07 <= self.near_m <= 0.5, f"near_m must be in [0.07, 0.5], got {self.near_m}")
+        require(0 < self.speed_mps <= 0.1, f"speed_mps must be in (0, 0.1], got {self.speed_mps}")
+        require(self.min_frames >= 10, "min_frames must be >= 10")
+        require(self.max_bias_deg > 0, "max_bias_deg must be > 0")
+
+
+def fit_range_bias(n_base: F, z_m: F, R_base_cam: F) -> tuple[F, F]:
+    """Least squares of ``n_base[k] = n + z_m[k] * R_base_cam @ c`` over the frames ``k``.
+
+    ``n_base`` (k, 3): estimated normals in the base frame; ``z_m`` (k,): their ranges;
+    ``R_base_cam``: the camera orientation over the dip (nearly constant). Returns ``(n, c)``:
+    the unit normal at zero range (base frame) and the bias per metre in the camera frame,
+    without its component along the optical axis (only the tilt matters)."""
+    n_base, z_m = np.asarray(n_base, dtype=float), np.asarray(z_m, dtype=float)
+    A = np.column_stack([np.ones_like(z_m), z_m])
+    (n0, slope), *_ = np.linalg.lstsq(A, n_base, rcond=None)
+    c = np.asarray(R_base_cam, dtype=float).T @ slope
+    c[2] = 0.0
+    return n0 / np.linalg.norm(n0), c
+
+
+class RangeCalibratedPolicy:
+    """``AdmittancePolicy`` with the calibration dip of the module docstring (a ``Policy``)."""
+
+    def __init__(
+        self,
+        config: AdmittanceConfig | None = None,
+        ctrl_dt_s: float = 1.0 / 30.0,
+        calibration: RangeCalibrationConfig | None = None,
+    ) -> None:
+        self.inner = AdmittancePolicy(config, ctrl_dt_s)
+        self.cal = calibration or RangeCalibrationConfig()
+        self.ctrl_dt_s = float(ctrl_dt_s)
+        self.reset()
+
+    @property
+    def last_output(self):
+        return self.inner.last_output
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.phase = "align"  # align -> dip_in -> dip_out -> track
+        self.calibrated = False
+        self.bias_per_m: F | None = None  # c, camera frame [1/m]
+        self._error_lp: F | None = None
+        self._far_m = math.nan
+        self._prev_R: F | None = None
+        self._samples: list[tuple[F, float, F]] = []  # (R n_cam, Z, R)
+
+    def act(self, observation: Observation) -> NDArray[np.float32]:
+        obs = dict(observation)
+        valid = float(np.asarray(obs["perception_valid"]).reshape(-1)[0]) > 0.5
+        z = float(np.asarray(obs["pivot_cam"], dtype=float)[2]) if valid else math.nan
+        R_now = rotvec_to_matrix(np.asarray(obs["tcp_pose_base"], dtype=float)[3:6])
+        R_capture, self._prev_R = (self._prev_R if self._prev_R is not None else R_now), R_now
+        if self.phase != "track" and np.any(np.asarray(obs["operator_cmd"])):
+            self.phase = "track"  # the operator moves the camera: no calibration this episode
+        if self.phase in ("dip_in", "dip_out") and valid:
+            n_base = R_capture @ np.asarray(obs["normal_cam"], dtype=float)
+            self._samples.append((n_base, z, R_capture))
+        if self.bias_per_m is not None and valid:
+            obs = self._corrected(obs, z)
+        action = self.inner.act(obs)
+        if self.phase == "align":
+            self._watch_convergence(obs, valid, z)
+        elif self.phase == "dip_in":
+            if valid and z <= self.cal.near_m:
+                self.phase = "dip_out"
+            action = self._add_axial(action, +1.0)
+        elif self.phase == "dip_out":
+            if valid and z >= self._far_m:
+                self._fit()
+                self.phase = "track"
+            else:
+                action = self._add_axial(action, -1.0)
+        return action
+
+    def _watch_convergence(self, obs: dict, valid: bool, z: float) -> None:
+        if not valid:
+            return
+        e = np.asarray(obs["error_cam"], dtype=float)
+        k = min(1.0, self.ctrl_dt_s / 0.3)
+        self._error_lp = e if self._error_lp is None else self._error_lp + k * (e - self._error_lp)
+        if math.degrees(float(np.linalg.norm(self._error_lp))) < self.cal.start_deg:
+            self._far_m, self.phase = z, "dip_in"
+
+    def _fit(self) -> None:
+        if len(self._samples) < self.cal.min_frames:
+            return
+        n_b = np.array([s[0] for s in self._samples])
+        zs = np.array([s[1] for s in self._samples])
+        if np.ptp(zs) < 0.5 * (self._far_m - self.cal.near_m):
+            return
+        _, c = fit_range_bias(n_b, zs, self._samples[len(self._samples) // 2][2])
+        if math.degrees(float(np.linalg.norm(c)) * self._far_m) <= self.cal.max_bias_deg:
+            self.bias_per_m, self.calibrated = c, True
+
+    def _corrected(self, obs: dict, z: float) -> dict:
+        assert self.bias_per_m is not None
+        n = np.asarray(obs["normal_cam"], dtype=float) - z * self.bias_per_m
+        n /= np.linalg.norm(n)
+        obs["normal_cam"] = n.astype(np.float32)
+        obs["error_cam"] = alignment_error(n).astype(np.float32)
+        return obs
+
+    def _add_axial(self, action: NDArray[np.float32], sign: float) -> NDArray[np.float32]:
+        a = action.copy()
+        a[2] = np.clip(a[2] + sign * self.cal.speed_mps / ACTION_LINEAR_SCALE_MPS, -1.0, 1.0)
+        return a
