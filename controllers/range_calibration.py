@@ -6,7 +6,8 @@ disparity error linear across the image tilts a plane by ``Z g / B``). Averaging
 standoff cannot see it (README, "Fusing normals over time"); changing the range can.
 
 How: once the estimated error is below ``start_deg``, the camera dips along its optical axis
-to ``near_m`` and comes back (at ``speed_mps``) while the admittance law keeps aligning. Each
+to ``near_m`` and comes back (at ``speed_mps``) while the admittance law keeps aligning (its
+orbit scaled from the law's pivot distance to the range now, so tilting keeps the hit point). Each
 valid frame gives the estimated normal in the base frame ``R n_cam`` (``R`` the TCP pose of the
 frame before, the frame's capture time under the one-frame perception latency) and the range
 ``Z`` (the pivot's depth). The model ``R n_cam = n + Z R c`` (true normal ``n`` in base; bias
@@ -16,6 +17,11 @@ squares; from then on the policy aligns on ``normalize(n_cam - Z c)``.
 Guards: fewer than ``min_frames`` valid frames, a range span under half the dip, or a bias over
 ``max_bias_deg`` at the far standoff drop the calibration (``calibrated`` False; the policy goes
 on uncorrected). An operator command before the calibration is done cancels it.
+
+Limits (README, measured): large gains on planes, wavy and freeform panels; worse on spheres
+and convex cylinders, where the commanded axis (the nominal TCP's, off the true one by the
+mount error) lets the hit point slide over a tightly curved surface during the dip, and the
+fit takes the changing true normal for bias.
 """
 
 from __future__ import annotations
@@ -115,13 +121,13 @@ class RangeCalibratedPolicy:
         elif self.phase == "dip_in":
             if valid and z <= self.cal.near_m:
                 self.phase = "dip_out"
-            action = self._add_axial(action, +1.0)
+            action = self._add_axial(action, +1.0, z)
         elif self.phase == "dip_out":
             if valid and z >= self._far_m:
                 self._fit()
                 self.phase = "track"
             else:
-                action = self._add_axial(action, -1.0)
+                action = self._add_axial(action, -1.0, z)
         return action
 
     def _watch_convergence(self, obs: dict, valid: bool, z: float) -> None:
@@ -152,7 +158,11 @@ class RangeCalibratedPolicy:
         obs["error_cam"] = alignment_error(n).astype(np.float32)
         return obs
 
-    def _add_axial(self, action: NDArray[np.float32], sign: float) -> NDArray[np.float32]:
+    def _add_axial(self, action: NDArray[np.float32], sign: float, z: float) -> NDArray[np.float32]:
+        """The law's action, its orbit moved from the law's pivot distance ``d`` to the range
+        ``z`` now (so tilting keeps the hit point), plus the motion along the axis."""
         a = action.copy()
+        if math.isfinite(z):
+            a[:2] *= z / self.inner.config.d_m
         a[2] = np.clip(a[2] + sign * self.cal.speed_mps / ACTION_LINEAR_SCALE_MPS, -1.0, 1.0)
         return a

@@ -54,9 +54,9 @@ def _final(policy, seed: int) -> tuple[float, float]:
 
 
 def test_on_planes_it_beats_the_plain_controller_within_the_speed_limit():
-    """Measured (paper preset, seeds 0-2): final 0.015 / 0.058 / 0.063 deg with it against
-    0.126 / 0.251 / 0.117 without, peak speed 0.077 m/s; the randomised preset is in the
-    README."""
+    """Measured (paper preset, seeds 0-2): final 0.018 / 0.058 / 0.060 deg with it against
+    0.126 / 0.251 / 0.117 without, peak speed 0.077 m/s; the randomised preset (where curved
+    kinds can get worse) is in the README."""
     for seed in range(3):
         cal = RangeCalibratedPolicy()
         with_cal, peak = _final(cal, seed)
