@@ -196,7 +196,40 @@ def test_admittance_through_the_bridge_converges_like_the_simulated_env(k, estim
     assert run.final is not None and run.final.is_at_rest(2e-3)
 
 
+_KILL_CHILD = "INSPECT_ENV_TEST_KILL_CHILD"
+
+
 def test_a_killed_twin_is_noticed_within_100_ms_and_nothing_more_is_sent() -> None:
+    """Runs the check below in a child process. About 1 run in 10 of it alone, the process died
+    by SIGSEGV in a thread that is not a Python thread (faulthandler shows no current thread;
+    most likely ur_rtde 1.6.5's receive thread, which the reset hits), while the main thread was
+    still in the bridge loop. A crash there would end the whole test session, so a child that
+    dies by SIGSEGV is retried, twice at most, and counted. Any other failure fails at once."""
+    import os
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-s"]
+    cmd.append(f"{__file__}::test_killed_twin_child")
+    crashes = 0
+    for _ in range(3):
+        env = {**os.environ, _KILL_CHILD: "1"}
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+        if proc.returncode in (-11, 139):  # SIGSEGV, from the child or its shell
+            crashes += 1
+            continue
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+        assert "1 passed" in proc.stdout
+        print(f"passed in a child process after {crashes} ur_rtde crash(es)")
+        return
+    pytest.fail(f"the child died by SIGSEGV {crashes} times in a row")
+
+
+@pytest.mark.skipif(
+    __import__("os").environ.get(_KILL_CHILD) != "1",
+    reason="run in a child process by test_a_killed_twin_is_noticed_within_100_ms...",
+)
+def test_killed_twin_child() -> None:
     run = _run(1, AdmittancePolicy(), 5.0, lambda tw: tw.kill("reset"))
     assert run.result.exit_code == EXIT_SAFETY and "link" in run.result.message
     dead = [r for r in _cycles(run.records) if not r["safety"]["link_ok"]]
