@@ -16,7 +16,9 @@ squares; from then on the policy aligns on ``normalize(n_cam - Z c)``.
 
 Guards: fewer than ``min_frames`` valid frames, a range span under half the dip, or a bias over
 ``max_bias_deg`` at the far standoff drop the calibration (``calibrated`` False; the policy goes
-on uncorrected). An operator command before the calibration is done cancels it.
+on uncorrected). Each leg of the dip is bounded to 1.5x its nominal time (it turns back, or
+ends, even if perception is lost), and no dip starts within 5 cm of ``near_m``. An operator
+command before the calibration is done cancels it.
 
 Limits (README, measured): large gains on planes, wavy and freeform panels; worse on spheres
 and convex cylinders, where the commanded axis (the nominal TCP's, off the true one by the
@@ -101,6 +103,7 @@ class RangeCalibratedPolicy:
         self._far_m = math.nan
         self._prev_R: F | None = None
         self._samples: list[tuple[F, float, F]] = []  # (R n_cam, Z, R)
+        self._phase_steps = 0  # steps in the current dip phase (bounded: see _leg_limit)
 
     def act(self, observation: Observation) -> NDArray[np.float32]:
         obs = dict(observation)
@@ -118,17 +121,25 @@ class RangeCalibratedPolicy:
         action = self.inner.act(obs)
         if self.phase == "align":
             self._watch_convergence(obs, valid, z)
-        elif self.phase == "dip_in":
-            if valid and z <= self.cal.near_m:
-                self.phase = "dip_out"
-            action = self._add_axial(action, +1.0, z)
-        elif self.phase == "dip_out":
-            if valid and z >= self._far_m:
-                self._fit()
-                self.phase = "track"
-            else:
-                action = self._add_axial(action, -1.0, z)
-        return action
+            return action
+        if self.phase not in ("dip_in", "dip_out"):
+            return action
+        # Each leg is bounded in time, so a dip can never run on (perception lost at the near
+        # range, say): past 1.5x its nominal duration it turns back, or ends.
+        self._phase_steps += 1
+        overdue = self._phase_steps > self._leg_limit()
+        if self.phase == "dip_in":
+            if (valid and z <= self.cal.near_m) or overdue:
+                self.phase, self._phase_steps = "dip_out", 0
+            return self._add_axial(action, +1.0, z)
+        if (valid and z >= self._far_m) or overdue:
+            self._fit()
+            self.phase = "track"
+            return action
+        return self._add_axial(action, -1.0, z)
+
+    def _leg_limit(self) -> float:
+        return 1.5 * (self._far_m - self.cal.near_m) / self.cal.speed_mps / self.ctrl_dt_s
 
     def _watch_convergence(self, obs: dict, valid: bool, z: float) -> None:
         if not valid:
@@ -137,7 +148,10 @@ class RangeCalibratedPolicy:
         k = min(1.0, self.ctrl_dt_s / 0.3)
         self._error_lp = e if self._error_lp is None else self._error_lp + k * (e - self._error_lp)
         if math.degrees(float(np.linalg.norm(self._error_lp))) < self.cal.start_deg:
-            self._far_m, self.phase = z, "dip_in"
+            if z > self.cal.near_m + 0.05:  # room for a dip
+                self._far_m, self.phase, self._phase_steps = z, "dip_in", 0
+            else:
+                self.phase = "track"
 
     def _fit(self) -> None:
         if len(self._samples) < self.cal.min_frames:

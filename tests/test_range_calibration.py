@@ -79,3 +79,30 @@ def test_an_operator_command_cancels_the_calibration():
     action = policy.act(obs)
     assert policy.phase == "track" and not policy.calibrated
     np.testing.assert_allclose(action, AdmittancePolicy().act(obs))
+
+
+def test_a_dip_that_loses_perception_turns_back_and_ends_in_bounded_time():
+    policy = RangeCalibratedPolicy()
+    seen = {
+        "error_cam": np.zeros(3, np.float32),
+        "perception_valid": np.ones(1, np.float32),
+        "operator_cmd": np.zeros(6, np.float32),
+        "normal_cam": np.array([0, 0, -1.0], np.float32),
+        "pivot_cam": np.array([0, 0, 0.3], np.float32),
+        "tcp_pose_base": np.zeros(6, np.float32),
+    }
+    axial = []
+    while policy.phase == "align":  # converged: the dip starts
+        policy.act(seen)
+    assert policy.phase == "dip_in"
+    lost = {**seen, "perception_valid": np.zeros(1, np.float32)}
+    for _ in range(1000):  # never valid again
+        axial.append(float(policy.act(lost)[2]))
+        if policy.phase == "track":
+            break
+    assert policy.phase == "track" and not policy.calibrated
+    n_in = sum(a > 0 for a in axial)
+    n_out = sum(a < 0 for a in axial)
+    leg = 1.5 * (0.3 - 0.1) / 0.06 * 30
+    assert n_in <= leg + 1 and n_out <= leg + 1  # bounded, and as far out as in
+    assert abs(n_in - n_out) <= 1
