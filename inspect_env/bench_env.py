@@ -1,8 +1,10 @@
-"""``inspect-env bench env``: steps per second and real-time factor of both env variants.
+"""``inspect-env bench env``: steps per second and real-time factor of the env variants.
 
-Each variant runs ``--steps`` control steps of the reference controller on the randomised
-preset (a new seeded scene every 150 steps); only ``env.step`` is timed. Real-time factor =
-simulated seconds / wall seconds. Run it alone on an idle machine: one process, one core.
+The image variant, the image-free one (``Lite``) and ``Lite`` with the perception surrogate
+(``perception_model="surrogate"``). Each runs ``--steps`` control steps of the reference
+controller on the randomised preset (a new seeded scene every 150 steps); only ``env.step`` is
+timed. Real-time factor = simulated seconds / wall seconds. Run it alone on an idle machine:
+one process, one core.
 """
 
 from __future__ import annotations

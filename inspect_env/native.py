@@ -5,7 +5,7 @@
 reference, and the fallback), ~10x cheaper per step than the Python cycle. It is used when the
 extension was built (``pip install`` compiles it where a C compiler exists) and
 ``INSPECT_ENV_NATIVE`` is not ``0``; :func:`available` says which loop runs.
-Agreement with the Python loop is tested in ``tests/test_servo.py``.
+Agreement with the Python loop is tested in ``tests/test_servo_native.py``.
 """
 
 from __future__ import annotations
@@ -82,8 +82,10 @@ class NativeServoLoop:
         self._jac = np.zeros(6 * model.nv)
         self.state = np.zeros(STATE_SIZE)
         self._empty = np.zeros((0, 8))
-        self._fixed = (self.iparams.ctypes.data,)
-        self._state_jac = (self.state.ctypes.data, self._jac.ctypes.data)
+        # Addresses of the buffers this object owns (fixed for its lifetime).
+        self._iparams_p = self.iparams.ctypes.data
+        self._state_p = self.state.ctypes.data
+        self._jac_p = self._jac.ctypes.data
 
     def run(self, dparams: NDArray, ik_period: int, queue: NDArray | None, n_steps: int) -> int:
         """``n_steps`` cycles from ``self.state``; returns the queue rows consumed.
@@ -94,12 +96,12 @@ class NativeServoLoop:
             self._run(
                 *self._mj,
                 *self._arrays,
-                *self._fixed,
+                self._iparams_p,
                 dparams.ctypes.data,
-                self._state_jac[0],
+                self._state_p,
                 q.ctypes.data,
                 len(q),
                 int(n_steps),
-                self._state_jac[1],
+                self._jac_p,
             )
         )
