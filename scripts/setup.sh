@@ -68,6 +68,6 @@ else
   step "torch $TORCH_VERSION ($TORCH_CPU_INDEX unreachable: the default index)" \
     "${PIP[@]}" install "torch==$TORCH_VERSION"
 fi
-step "inspect-env and its dependencies (.[dev,real,video,zoo])" \
-  "${PIP[@]}" install -e ".[dev,real,video,zoo]"
+step "inspect-env and its dependencies (.[dev,real,video,zoo,data])" \
+  "${PIP[@]}" install -e ".[dev,real,video,zoo,data]"
 echo "setup: done; $(.venv/bin/inspect-env --version), torch $(.venv/bin/python -c 'import torch; print(torch.__version__)')"

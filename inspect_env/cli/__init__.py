@@ -15,6 +15,8 @@ Commands:
   sweep     evaluate the controller over a grid or random sample of parameter settings
   teleop    a person aligns the camera in a window of its own, timed like Table I
   train     train a residual policy with stable-baselines3
+  dataset   write a policy's rollouts as a Minari dataset (offline RL, imitation)
+  train-bc  clone a policy from a Minari dataset (behaviour cloning)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
   bench     benchmarks: controller, perception, env
@@ -107,6 +109,18 @@ def _train(argv: list[str]) -> int:
     return int(run(argv) or 0)
 
 
+def _dataset(argv: list[str]) -> int:
+    from inspect_env.evaluation.dataset import main as run
+
+    return int(run(argv) or 0)
+
+
+def _train_bc(argv: list[str]) -> int:
+    from inspect_env.training.bc import main as run
+
+    return int(run(argv) or 0)
+
+
 def _bridge(argv: list[str]) -> int:
     from inspect_env.cli.real import bridge_main
 
@@ -125,6 +139,8 @@ COMMANDS = {
     "sweep": _sweep,
     "teleop": _teleop,
     "train": _train,
+    "dataset": _dataset,
+    "train-bc": _train_bc,
     "bridge": _bridge,
     "twin": _twin,
     "bench": _bench,
