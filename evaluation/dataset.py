@@ -29,6 +29,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.scene.scenarios import SCENARIOS, Scenario, get_scenario
@@ -96,19 +97,21 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def scenario_env(sc: Scenario, noise: str = "d405", perception_model: str = "pipeline") -> gym.Env:
-    """``gym.make`` of the image-free id with the scenario's options (so the dataset's env
-    spec rebuilds it), truncated at the scenario's duration."""
+def scenario_spec(
+    sc: Scenario,
+    noise: str = "d405",
+    perception_model: str = "pipeline",
+    episode_s: float | None = None,
+) -> EnvSpec:
+    """The image-free id's spec with the scenario's options, cut at ``episode_s`` (the
+    scenario's duration by default) by ``make_timed`` alone: the spec a dataset carries, so
+    ``recover_environment()`` builds the env the data came from."""
     import inspect_env  # noqa: F401  (registers the ids)
 
     kwargs = _plain(sc.env_kwargs(noise, include_depth=False))
-    kwargs.pop("include_depth")
-    return gym.make(
-        "InspectSurfaceLite-v0",
-        episode_s=sc.duration_s,
-        perception_model=perception_model,
-        **kwargs,
-    )
+    base = gym.spec("InspectSurfaceLite-v0")
+    kwargs.update(episode_s=episode_s or sc.duration_s, perception_model=perception_model)
+    return dataclasses.replace(base, kwargs={**base.kwargs, **kwargs}, max_episode_steps=None)
 
 
 def collect(
@@ -117,20 +120,27 @@ def collect(
     seeds: Sequence[int],
     noise: str = "d405",
     perception_model: str = "pipeline",
-) -> tuple[list[Any], gym.Env]:
+) -> tuple[list[Any], EnvSpec]:
     """Run a policy (``make_policy(controller, ctrl_dt_s)``, as ``resolve_policy`` gives it)
-    on ``seeds``: the episodes as Minari ``EpisodeBuffer`` s, and the env they ran in."""
+    on ``seeds``: the episodes as Minari ``EpisodeBuffer`` s, and the spec of their env."""
     from inspect_env.controllers.admittance import scenario_controller
     from inspect_env.envs.rollout import rollout
 
-    made = scenario_env(sc, noise, perception_model)
+    spec = scenario_spec(sc, noise, perception_model)
+    made = gym.make(spec)
     env = EpisodeRecorder(made)
     dt = made.unwrapped.cfg.ctrl_dt_s
     policy = make_policy(scenario_controller(sc), dt)
     n_steps = sc.n_steps(dt)
     for seed in seeds:
         rollout(env, policy, int(seed), n_steps)
-    return [_buffer(i, seed, ep) for i, (seed, ep) in enumerate(env.episodes)], made
+    return episode_buffers(env), spec
+
+
+def episode_buffers(recorder: EpisodeRecorder) -> list[Any]:
+    """The recorder's episodes with at least one step, as Minari ``EpisodeBuffer`` s."""
+    kept = [(seed, ep) for seed, ep in recorder.episodes if ep.actions]
+    return [_buffer(i, seed, ep) for i, (seed, ep) in enumerate(kept)]
 
 
 def _buffer(index: int, seed: int | None, ep: _Episode) -> Any:
@@ -154,7 +164,7 @@ def _buffer(index: int, seed: int | None, ep: _Episode) -> Any:
 def write_dataset(
     dataset_id: str,
     buffers: list[Any],
-    env: gym.Env,
+    spec: EnvSpec,
     algorithm: str,
     description: str,
     overwrite: bool = False,
@@ -173,9 +183,6 @@ def write_dataset(
                 "pass --overwrite or a new id"
             )
         minari.delete_dataset(dataset_id)
-    # the episode length is make_timed's (episode_s in the kwargs); a max_episode_steps in the
-    # spec would add a second TimeLimit, of the registered 15 s, to the recovered env
-    spec = dataclasses.replace(env.spec, max_episode_steps=None)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message="`author_email` is set to None")
         return minari.create_dataset_from_buffers(
@@ -187,6 +194,24 @@ def write_dataset(
             author="inspect-env",
             description=description,
         )
+
+
+def write_teleop_dataset(session: Any, dataset_id: str, overwrite: bool = False) -> Any:
+    """The trials of a ``TeleopSession(record_steps=True)`` that ran at least one step, as a
+    dataset; the env spec is the session's scenario (``human-30``) without an episode limit of
+    its own (a trial ends when the operator says so)."""
+    if session.recorder is None:
+        raise ConfigError("the teleop session kept no steps (record_steps=False)")
+    mode = "assisted" if session.assist else "manual"
+    spec = scenario_spec(session.scenario, session.env.cfg.noise, episode_s=3600.0)
+    return write_dataset(
+        dataset_id,
+        episode_buffers(session.recorder),
+        spec,
+        algorithm=f"teleop-{mode}",
+        description=f"human teleoperation ({mode}) of scenario {session.scenario.name}",
+        overwrite=overwrite,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -230,11 +255,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             )
         sc = get_scenario(args.scenario)
         seeds = range(args.seed, args.seed + args.episodes)
-        buffers, env = collect(resolved.make, sc, seeds, args.noise, args.perception)
+        buffers, spec = collect(resolved.make, sc, seeds, args.noise, args.perception)
         ds = write_dataset(
             args.id,
             buffers,
-            env,
+            spec,
             algorithm=str(args.policy),
             description=f"{args.policy} on scenario {sc.name} ({sc.description}), seeds "
             f"{seeds.start}-{seeds.stop - 1}, noise {args.noise}, perception {args.perception}",

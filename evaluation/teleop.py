@@ -66,6 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--noise", default="d405", help="camera depth error model (default d405)")
     p.add_argument("--size", default="1280x720", metavar="WxH", help="window size in pixels")
     p.add_argument(
+        "--dataset",
+        metavar="ID",
+        help="also write every step of the trials as the Minari dataset ID ([data] extra)",
+    )
+    p.add_argument(
         "--report",
         type=Path,
         metavar="FILE",
@@ -112,6 +117,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         log = TR.TrialLog(args.out)
+        if args.dataset:
+            from inspect_env.evaluation.dataset import require_minari
+
+            require_minari()
     except InspectEnvError as exc:
         print(f"inspect-env teleop: error: {exc}", file=sys.stderr)
         return 2
@@ -124,8 +133,19 @@ def main(argv: list[str] | None = None) -> int:
             practice=args.practice,
             first_trial=log.next_trial,
             on_record=log.append,
+            record_steps=bool(args.dataset),
         )
     except KeyboardInterrupt:  # Ctrl-C while the scene loads: nothing ran, nothing to keep
         print("inspect-env teleop: interrupted", file=sys.stderr)
         return 130
-    return TV.run_window(session, size, log.path)
+    code = TV.run_window(session, size, log.path)
+    if args.dataset and session.records:
+        from inspect_env.evaluation.dataset import write_teleop_dataset
+
+        try:
+            ds = write_teleop_dataset(session, args.dataset)
+        except InspectEnvError as exc:
+            print(f"inspect-env teleop: dataset not written: {exc}", file=sys.stderr)
+            return code or 1
+        print(f"wrote Minari dataset {args.dataset}: {ds.total_episodes} trials")
+    return code

@@ -117,11 +117,16 @@ class TeleopSession:
         config: TeleopConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_record: Callable[[TrialRecord, list], None] | None = None,
+        record_steps: bool = False,
     ) -> None:
         from inspect_env.envs.env import InspectSurfaceEnv
+        from inspect_env.evaluation.dataset import EpisodeRecorder
 
         self.scenario = get_scenario("human-30")
         self.env = InspectSurfaceEnv(**self.scenario.env_kwargs(noise, include_depth=False))
+        # record_steps: every step kept for a Minari dataset (inspect-env teleop --dataset)
+        self.recorder = EpisodeRecorder(self.env) if record_steps else None
+        self._stepped = self.recorder or self.env
         self.dt_s = self.env.cfg.ctrl_dt_s
         self.assist, self.practice, self.seed = assist, practice, seed
         self.config, self.clock, self.on_record = config or TeleopConfig(), clock, on_record
@@ -149,7 +154,7 @@ class TeleopSession:
         self.phase = Phase.READY if len(self.records) < self.n_trials else Phase.FINISHED
         if self.phase is Phase.FINISHED:
             return
-        self.obs, self.info = self.env.reset(seed=self.trial_seed)
+        self.obs, self.info = self._stepped.reset(seed=self.trial_seed)
         self.policy.reset()
         self.rows: list[list[float]] = []
         self.t0_wall = self.t0_sim = math.nan
@@ -267,7 +272,7 @@ class TeleopSession:
             action = self.policy.act(obs)
         else:
             action = np.clip(cmd / ACTION_SCALE, -1, 1).astype(np.float32)
-        self.obs, _, terminated, _, self.info = self.env.step(action)
+        self.obs, _, terminated, _, self.info = self._stepped.step(action)
         self._steps += 1
         self.rows.append(self._row(cmd))
         if terminated:

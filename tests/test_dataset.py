@@ -109,3 +109,28 @@ def test_train_bc_refuses_a_missing_dataset(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
     assert cli(["train-bc", "no/such-v0", "--out", str(tmp_path / "m.zip")]) == 2
     assert "cannot be loaded" in capsys.readouterr().err
+
+
+def test_teleop_trials_write_a_dataset(tmp_path, monkeypatch):
+    """Scripted teleop trials (inspect-env teleop --dataset): one episode per trial that ran,
+    the operator's commanded twist as the action, truncated where SPACE ended it."""
+    from inspect_env.evaluation.dataset import write_teleop_dataset
+    from inspect_env.evaluation.teleop_session import KEY_ENTER, KEY_SPACE, TeleopSession
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    clock = [0.0]
+    s = TeleopSession(True, noise="ideal", trials=2, clock=lambda: clock[0], record_steps=True)
+    for _ in range(2):
+        s.press(KEY_ENTER)
+        for _ in range(30):  # 1 s, assisted: the controller aligns
+            clock[0] += s.dt_s
+            s.step()
+        s.press(KEY_SPACE)
+    assert [r.end.value for r in s.records] == ["done", "done"]
+    ds = write_teleop_dataset(s, "inspect/teleop-test-v0")
+    episodes = list(ds.iterate_episodes())
+    assert [e.actions.shape for e in episodes] == [(30, 6), (30, 6)]
+    assert [int(e.infos["error_deg"].size) for e in episodes] == [31, 31]
+    assert all(e.truncations[-1] and not e.terminations.any() for e in episodes)
+    assert episodes[0].infos["error_deg"][-1] < episodes[0].infos["error_deg"][0]
+    assert ds.spec.env_spec.kwargs["preset"] == "paper"
