@@ -1,0 +1,270 @@
+"""Coverage of a scan: which part of a mesh a camera path inspected in spec (pure functions).
+
+A face of the mesh is **inspected in spec** by a scan when, at one or more of the scan's
+camera poses, its centroid is
+
+1. inside the image (projects within the stream's ``width x height``),
+2. inside the depth range (planar z in the camera frame, as the D405 reports depth),
+3. seen from its front (the ray from the camera reaches the side its normal points to),
+4. not occluded (the ray from the camera centre to the centroid reaches this face first),
+5. at an incidence angle under the limit, where incidence is the angle between the face's
+   outward normal ``n`` and the reversed optical axis ``-z_cam``: the angle the controller
+   drives to zero (``error_deg`` of the design), and the slant that stereo matching sees.
+
+``coverage_in_spec`` is the area fraction of the eligible faces (by default all; usually the
+camera-facing skin, ``camera_facing_faces``) inspected in spec; ``coverage_per_min`` divides it
+by the scan's duration. The per-face best incidence (the smallest over the poses that passed
+1-4) is kept for the picture (``coverage_picture``). Faces are judged at their centroids, so
+the map's resolution is the mesh's: triangles should be smaller than the camera's footprint.
+
+Default limit 30 deg: a rectified stereo pair matches a fronto-parallel surface best (constant
+disparity across the matching window); a slant theta stretches the disparity gradient and the
+surface footprint of each pixel by 1 / cos(theta) (1.15 at 30 deg, 1.41 at 45 deg, 2 at 60
+deg), so depth error and lateral sampling degrade steadily with it; 30 deg keeps both within
+about 15 % of head-on, a usual bound in inspection view planning. Change it per call.
+
+Occlusion rays go through Open3D's ``RaycastingScene`` (a BVH; Open3D is already the
+perception dependency). Only faces whose incidence would beat their best so far are cast, and
+``CoverageSpec.pose_stride`` uses every N-th pose; both keep a 1000-pose scan of a 35k-face part
+to seconds (figures: docs/coverage.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from inspect_env.core.constants import D405_IDEAL_RANGE_M
+from inspect_env.core.errors import ConfigError
+from inspect_env.core.intrinsics import Intrinsics
+
+F64 = NDArray[np.float64]
+DEFAULT_INCIDENCE_LIMIT_DEG = 30.0
+_HIT_TOLERANCE_M = 1e-5  # a hit this close to the centroid's distance counts as the face
+
+
+@dataclass(frozen=True)
+class CoverageSpec:
+    """What counts as inspected: incidence limit [deg], depth range [m], pose subsampling."""
+
+    incidence_limit_deg: float = DEFAULT_INCIDENCE_LIMIT_DEG
+    depth_range_m: tuple[float, float] = D405_IDEAL_RANGE_M
+    pose_stride: int = 1  # use every N-th pose (the duration still counts every pose)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < float(self.incidence_limit_deg) <= 90.0:
+            raise ConfigError(
+                f"incidence_limit_deg must be in (0, 90], got {self.incidence_limit_deg}"
+            )
+        lo, hi = (float(v) for v in self.depth_range_m)
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo < hi):
+            raise ConfigError(f"depth_range_m must be 0 <= near < far, got {self.depth_range_m}")
+        stride = self.pose_stride
+        if isinstance(stride, bool) or not isinstance(stride, int | np.integer) or stride < 1:
+            raise ConfigError(f"pose_stride must be an int >= 1, got {stride!r}")
+
+
+@dataclass(frozen=True)
+class ScanCoverage:
+    """Coverage of one scan. Per-face arrays have the mesh's face count ``F``."""
+
+    best_incidence_deg: F64  # (F,) smallest incidence seen in view/range/unoccluded; NaN: never
+    eligible: NDArray[np.bool_]  # (F,) faces that count (the denominator)
+    face_area_m2: F64  # (F,)
+    incidence_limit_deg: float
+    duration_s: float  # poses x dt_s
+    poses_used: int
+
+    @property
+    def in_spec(self) -> NDArray[np.bool_]:
+        """Eligible faces inspected under the incidence limit."""
+        with np.errstate(invalid="ignore"):
+            return self.eligible & (self.best_incidence_deg <= self.incidence_limit_deg)
+
+    @property
+    def coverage_in_spec(self) -> float:
+        """Area fraction of the eligible faces inspected in spec, in [0, 1]."""
+        return self._fraction(self.in_spec)
+
+    @property
+    def coverage_seen(self) -> float:
+        """Area fraction of the eligible faces seen at all (any incidence), in [0, 1]."""
+        return self._fraction(self.eligible & np.isfinite(self.best_incidence_deg))
+
+    @property
+    def inspected_area_m2(self) -> float:
+        return float(self.face_area_m2[self.in_spec].sum())
+
+    @property
+    def coverage_per_min(self) -> float:
+        """``coverage_in_spec`` per minute of scan [1/min]."""
+        return self.coverage_in_spec / (self.duration_s / 60.0) if self.duration_s > 0 else 0.0
+
+    def summary(self) -> dict[str, float | int]:
+        """The scalars a results file records."""
+        return {
+            "coverage_in_spec": self.coverage_in_spec,
+            "coverage_seen": self.coverage_seen,
+            "coverage_per_min": self.coverage_per_min,
+            "inspected_area_m2": self.inspected_area_m2,
+            "eligible_area_m2": float(self.face_area_m2[self.eligible].sum()),
+            "incidence_limit_deg": self.incidence_limit_deg,
+            "duration_s": self.duration_s,
+            "poses_used": self.poses_used,
+        }
+
+    def _fraction(self, mask: NDArray[np.bool_]) -> float:
+        total = float(self.face_area_m2[self.eligible].sum())
+        return float(self.face_area_m2[mask].sum()) / total if total > 0 else 0.0
+
+
+def check_mesh(vertices: F64, faces: NDArray[np.integer]) -> tuple[F64, NDArray[np.int64]]:
+    """``vertices`` (V, 3) finite floats, ``faces`` (F, 3) indices into them; else ConfigError."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+        raise ConfigError(f"vertices must have shape (V, 3) with V >= 1, got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ConfigError("vertices contain NaN or inf")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0 or not np.issubdtype(f.dtype, np.integer):
+        raise ConfigError(f"faces must be integer indices of shape (F, 3), got {f.shape} {f.dtype}")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ConfigError(f"faces index vertices outside 0..{len(v) - 1}")
+    return v, f.astype(np.int64)
+
+
+def face_geometry(vertices: F64, faces: NDArray[np.integer]) -> tuple[F64, F64, F64]:
+    """Centroids (F, 3) [m], unit normals (F, 3) from the winding, areas (F,) [m^2]."""
+    v, f = check_mesh(vertices, faces)
+    tri = v[f]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(cross, axis=1)
+    normals = np.divide(cross, norm[:, None], out=np.zeros_like(cross), where=norm[:, None] > 0)
+    return tri.mean(axis=1), normals, 0.5 * norm
+
+
+class MeshRaycaster:
+    """First hits of rays on a triangle mesh (Open3D ``RaycastingScene``, built once)."""
+
+    def __init__(self, vertices: F64, faces: NDArray[np.integer]) -> None:
+        import open3d as o3d  # the perception dependency; imported here to keep import light
+
+        v, f = check_mesh(vertices, faces)
+        self._o3d = o3d
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(
+            o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32))
+        )
+
+    def first_hit(self, origins: F64, directions: F64) -> tuple[F64, NDArray[np.int64]]:
+        """Distance along each unit ``direction`` [m] (inf: none) and the face hit (-1: none)."""
+        rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
+        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        t = out["t_hit"].numpy().astype(np.float64)
+        ids = out["primitive_ids"].numpy().astype(np.int64)
+        ids[~np.isfinite(t)] = -1
+        return t, ids
+
+
+def camera_facing_faces(
+    vertices: F64,
+    faces: NDArray[np.integer],
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    max_tilt_deg: float = 80.0,
+) -> NDArray[np.bool_]:
+    """Faces a camera above the part can inspect: normal within ``max_tilt_deg`` of ``up``
+    and nothing of the part above them along ``up`` (so a concave part's undercuts drop out)."""
+    centroids, normals, _ = face_geometry(vertices, faces)
+    up_dir = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
+    facing = normals @ up_dir >= math.cos(math.radians(max_tilt_deg))
+    idx = np.flatnonzero(facing)
+    _, hit = MeshRaycaster(vertices, faces).first_hit(
+        centroids[idx] + 1e-6 * up_dir, np.broadcast_to(up_dir, (len(idx), 3))
+    )
+    facing[idx[hit >= 0]] = False
+    return facing
+
+
+def scan_coverage(
+    vertices_world_m: F64,
+    faces: NDArray[np.integer],
+    T_world_cam: F64,
+    intrinsics: Intrinsics,
+    dt_s: float,
+    spec: CoverageSpec = CoverageSpec(),
+    eligible: NDArray[np.bool_] | None = None,
+) -> ScanCoverage:
+    """Coverage of a scan by camera poses ``T_world_cam`` (K, 4, 4), one per ``dt_s`` [s].
+
+    Poses are the depth optical frame (x right, y down, z forward) in the mesh's world frame.
+    ``eligible`` (F,) bool selects the faces that count (default: all).
+    """
+    centroids, normals, areas = face_geometry(vertices_world_m, faces)
+    mask = _eligible_mask(eligible, len(areas))
+    poses = _check_poses(T_world_cam)
+    if not (math.isfinite(dt_s) and dt_s > 0):
+        raise ConfigError(f"dt_s must be > 0 s, got {dt_s}")
+    best = np.full(len(areas), np.inf)
+    caster = MeshRaycaster(vertices_world_m, faces)
+    used = poses[:: spec.pose_stride]
+    for T in used:
+        idx, incidence = _candidates(T, centroids, normals, intrinsics, spec, mask, best)
+        if len(idx):
+            visible = _unoccluded(caster, T[:3, 3], centroids[idx], idx)
+            best[idx[visible]] = incidence[visible]
+    best[~np.isfinite(best)] = np.nan
+    return ScanCoverage(
+        best, mask, areas, float(spec.incidence_limit_deg), len(poses) * float(dt_s), len(used)
+    )
+
+
+def _candidates(T, centroids, normals, K: Intrinsics, spec: CoverageSpec, mask, best):
+    """Faces in view, in range and facing the camera whose incidence beats their best."""
+    R, c = T[:3, :3], T[:3, 3]
+    p_cam = (centroids - c) @ R  # R^T (p - c) for every row
+    z = p_cam[:, 2]
+    near, far = spec.depth_range_m
+    ok = mask & (z >= near) & (z <= far)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = K.fx * p_cam[:, 0] / z + K.cx
+        v = K.fy * p_cam[:, 1] / z + K.cy
+    ok &= (u >= -0.5) & (u <= K.width - 0.5) & (v >= -0.5) & (v <= K.height - 0.5)
+    ok &= np.einsum("ij,ij->i", normals, c - centroids) > 0.0  # its front faces the camera
+    incidence = np.degrees(np.arccos(np.clip(normals @ -R[:, 2], -1.0, 1.0)))
+    ok &= incidence < best
+    idx = np.flatnonzero(ok)
+    return idx, incidence[idx]
+
+
+def _unoccluded(caster: MeshRaycaster, c: F64, targets: F64, idx: NDArray[np.int64]):
+    """Whether the ray from ``c`` to each target centroid reaches its own face first."""
+    d = targets - c
+    dist = np.linalg.norm(d, axis=1)
+    t, hit = caster.first_hit(np.broadcast_to(c, d.shape), d / dist[:, None])
+    return (hit == idx) | (t >= dist - _HIT_TOLERANCE_M - 1e-6 * dist)
+
+
+def _eligible_mask(eligible: NDArray[np.bool_] | None, n_faces: int) -> NDArray[np.bool_]:
+    if eligible is None:
+        return np.ones(n_faces, dtype=bool)
+    mask = np.asarray(eligible)
+    if mask.shape != (n_faces,) or mask.dtype != np.bool_:
+        raise ConfigError(f"eligible must be a bool array of shape ({n_faces},), got {mask.shape}")
+    return mask.copy()
+
+
+def _check_poses(T_world_cam: F64) -> F64:
+    poses = np.asarray(T_world_cam, dtype=np.float64)
+    if poses.ndim == 2:
+        poses = poses[None]
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) == 0:
+        raise ConfigError(f"T_world_cam must have shape (K, 4, 4), got {poses.shape}")
+    if not np.all(np.isfinite(poses)):
+        raise ConfigError("T_world_cam contains NaN or inf")
+    R = poses[:, :3, :3]
+    if np.abs(np.einsum("kji,kjl->kil", R, R) - np.eye(3)).max() > 1e-6:
+        raise ConfigError("T_world_cam rotations are not orthonormal")
+    return poses
