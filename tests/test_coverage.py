@@ -222,3 +222,45 @@ def test_bad_inputs_are_config_errors():
         scan_coverage(v, f, T, K, DT_S, eligible=np.ones(3, bool))
     with pytest.raises(ConfigError, match="dt_s"):
         scan_coverage(v, f, T, K, 0.0)
+
+
+def test_picture_shows_seen_faces_in_colour_and_unseen_in_grey(tmp_path):
+    """Half a plate hidden by the occluder: the PNG holds both the grey of never-seen faces
+    and the colour of 0 deg, and one panel per scan."""
+    import matplotlib.image as mpimg
+
+    from inspect_env.scene import coverage as C
+
+    base = plate(half=0.05, n=21)
+    sheet = grid(np.linspace(0.0, 1.0, 3), np.linspace(-1.0, 1.0, 3), z=0.1)
+    v, f = merge(base, sheet)
+    eligible = np.arange(len(f)) < len(base[1])
+    half = scan_coverage(v, f, above(0.3)[None], K, DT_S, eligible=eligible)
+    full = scan_coverage(*base, above(0.3)[None], K, DT_S)
+    one = C.coverage_picture(*base, full, tmp_path / "one.png")
+    scans = {"hidden": _first(half, base), "all": full}
+    two = C.coverage_picture(*base, scans, tmp_path / "two.png", title="two scans")
+    img_one, img_two = mpimg.imread(one)[..., :3], mpimg.imread(two)[..., :3]
+    assert img_two.shape[1] > img_one.shape[1]  # a second panel
+    import matplotlib.pyplot as plt
+
+    zero = np.array(plt.get_cmap("viridis_r")(0.0)[:3])
+
+    def share(img, rgb):  # fraction of pixels that are the colour times a shade in [0.55, 1]
+        ratio = img / np.maximum(rgb, 1e-3)
+        shade = ratio.mean(axis=-1)
+        return np.mean((np.ptp(ratio, axis=-1) < 0.06) & (shade > 0.5) & (shade < 1.02))
+
+    grey = np.array(C.UNSEEN_RGB)
+    assert share(img_one, zero) > 0.02 and share(img_two, zero) > 0.02
+    # Text antialiasing makes a few grey pixels; the hidden half makes many more.
+    assert share(img_two, grey) > max(0.02, 4 * share(img_one, grey))
+
+
+def _first(scan, mesh):
+    """The scan restricted to the first mesh's faces (drops the occluder's)."""
+    from dataclasses import replace
+
+    n = len(mesh[1])
+    return replace(scan, best_incidence_deg=scan.best_incidence_deg[:n], eligible=scan.eligible[:n],
+                   face_area_m2=scan.face_area_m2[:n])  # fmt: skip

@@ -207,36 +207,45 @@ def scan_coverage(
     poses = _check_poses(T_world_cam)
     if not (math.isfinite(dt_s) and dt_s > 0):
         raise ConfigError(f"dt_s must be > 0 s, got {dt_s}")
-    best = np.full(len(areas), np.inf)
+    # Work on the eligible faces only, and compare cosines: a face is tested further only
+    # where this pose's incidence beats its best so far (cos_inc > best_cos).
+    faces_e = np.flatnonzero(mask)
+    centroids_e, normals_e = centroids[faces_e], normals[faces_e]
+    best_cos = np.full(len(faces_e), -np.inf)
     caster = MeshRaycaster(vertices_world_m, faces)
     used = poses[:: spec.pose_stride]
     for T in used:
-        idx, incidence = _candidates(T, centroids, normals, intrinsics, spec, mask, best)
-        if len(idx):
-            visible = _unoccluded(caster, T[:3, 3], centroids[idx], idx)
-            best[idx[visible]] = incidence[visible]
-    best[~np.isfinite(best)] = np.nan
+        sel, cos_inc = _candidates(T, centroids_e, normals_e, intrinsics, spec, best_cos)
+        if len(sel):
+            visible = _unoccluded(caster, T[:3, 3], centroids_e[sel], faces_e[sel])
+            best_cos[sel[visible]] = cos_inc[visible]
+    best = np.full(len(areas), np.nan)
+    seen = np.isfinite(best_cos)
+    best[faces_e[seen]] = np.degrees(np.arccos(np.clip(best_cos[seen], -1.0, 1.0)))
     return ScanCoverage(
         best, mask, areas, float(spec.incidence_limit_deg), len(poses) * float(dt_s), len(used)
     )
 
 
-def _candidates(T, centroids, normals, K: Intrinsics, spec: CoverageSpec, mask, best):
-    """Faces in view, in range and facing the camera whose incidence beats their best."""
+def _candidates(T, centroids, normals, K: Intrinsics, spec: CoverageSpec, best_cos):
+    """Faces whose incidence beats their best, facing the camera, in range and in view:
+    their indices and the cosines of their incidence (cheapest tests first)."""
     R, c = T[:3, :3], T[:3, 3]
-    p_cam = (centroids - c) @ R  # R^T (p - c) for every row
+    cos_inc = normals @ -R[:, 2]
+    idx = np.flatnonzero(cos_inc > best_cos)
+    to_cam = c - centroids[idx]
+    front = np.einsum("ij,ij->i", normals[idx], to_cam) > 0.0  # its front faces the camera
+    idx, to_cam = idx[front], to_cam[front]
+    p_cam = -to_cam @ R  # R^T (p - c) for every row
     z = p_cam[:, 2]
     near, far = spec.depth_range_m
-    ok = mask & (z >= near) & (z <= far)
+    ok = (z >= near) & (z <= far)
     with np.errstate(divide="ignore", invalid="ignore"):
         u = K.fx * p_cam[:, 0] / z + K.cx
         v = K.fy * p_cam[:, 1] / z + K.cy
     ok &= (u >= -0.5) & (u <= K.width - 0.5) & (v >= -0.5) & (v <= K.height - 0.5)
-    ok &= np.einsum("ij,ij->i", normals, c - centroids) > 0.0  # its front faces the camera
-    incidence = np.degrees(np.arccos(np.clip(normals @ -R[:, 2], -1.0, 1.0)))
-    ok &= incidence < best
-    idx = np.flatnonzero(ok)
-    return idx, incidence[idx]
+    idx = idx[ok]
+    return idx, cos_inc[idx]
 
 
 def _unoccluded(caster: MeshRaycaster, c: F64, targets: F64, idx: NDArray[np.int64]):
@@ -268,3 +277,89 @@ def _check_poses(T_world_cam: F64) -> F64:
     if np.abs(np.einsum("kji,kjl->kil", R, R) - np.eye(3)).max() > 1e-6:
         raise ConfigError("T_world_cam rotations are not orthonormal")
     return poses
+
+
+# --- the picture -------------------------------------------------------------------------
+
+PICTURE_VIEW_DEG = (35.0, -60.0)  # elevation, azimuth of the fixed oblique view
+UNSEEN_RGB = (0.62, 0.62, 0.62)  # faces never seen in view, in range and unoccluded
+INELIGIBLE_RGB = (0.85, 0.85, 0.85)
+
+
+def coverage_picture(
+    vertices_world_m: F64,
+    faces: NDArray[np.integer],
+    scans: ScanCoverage | dict[str, ScanCoverage],
+    path,
+    title: str | None = None,
+    view_deg: tuple[float, float] = PICTURE_VIEW_DEG,
+):
+    """A PNG of the part coloured by each face's best incidence [deg], one panel per scan.
+
+    ``scans`` is one ``ScanCoverage`` or ``{label: ScanCoverage}`` (two policies side by
+    side). Every panel shares the fixed oblique view (``view_deg``: elevation, azimuth of an
+    orthographic view) and the colour scale 0-90 deg with the limit marked on the colourbar,
+    so two scans compare by looking. Grey: never seen; light grey: not eligible; faces turned
+    away from the viewer are drawn dark. Returns the path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import PolyCollection
+
+    panels = scans if isinstance(scans, dict) else {"": scans}
+    v, f = check_mesh(vertices_world_m, faces)
+    xy, order, shade, toward = _oblique(v, f, view_deg)
+    cmap, norm = plt.get_cmap("viridis_r"), matplotlib.colors.Normalize(0.0, 90.0)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels) + 0.8, 4.4), squeeze=False)
+    for ax, (label, scan) in zip(axes[0], panels.items(), strict=True):
+        if len(scan.best_incidence_deg) != len(f):
+            raise ConfigError(
+                f"scan {label!r} has {len(scan.best_incidence_deg)} faces, mesh {len(f)}"
+            )
+        rgb = _face_colours(scan, cmap, norm) * shade[:, None]
+        rgb[~toward] = 0.25
+        ax.add_collection(
+            PolyCollection(xy[order], facecolors=rgb[order], edgecolors=rgb[order], linewidths=0.2)
+        )
+        ax.set_xlim(xy[..., 0].min(), xy[..., 0].max())
+        ax.set_ylim(xy[..., 1].min(), xy[..., 1].max())
+        ax.set_aspect("equal")
+        ax.set_axis_off()
+        ax.set_title(f"{label}\nin spec {100 * scan.coverage_in_spec:.1f} %".strip(), fontsize=10)
+    limit = next(iter(panels.values())).incidence_limit_deg
+    bar = fig.colorbar(plt.cm.ScalarMappable(norm, cmap), ax=axes[0].tolist(), shrink=0.8)
+    bar.set_label(f"best incidence [deg] (red: limit {limit:g})")
+    bar.ax.axhline(limit, color="red", linewidth=2)
+    fig.text(0.01, 0.02, "grey: never seen (in view, in range, unoccluded); light grey: not "
+             "eligible; dark: back faces", fontsize=8)  # fmt: skip
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _face_colours(scan: ScanCoverage, cmap, norm) -> F64:
+    seen = np.isfinite(scan.best_incidence_deg)
+    rgb = np.tile(np.array(UNSEEN_RGB), (len(seen), 1))
+    rgb[seen] = cmap(norm(scan.best_incidence_deg[seen]))[:, :3]
+    rgb[~scan.eligible] = INELIGIBLE_RGB
+    return rgb
+
+
+def _oblique(v: F64, f: NDArray[np.int64], view_deg: tuple[float, float]):
+    """Orthographic screen coordinates (F, 3, 2), far-to-near order, Lambert shade, front."""
+    el, az = (math.radians(a) for a in view_deg)
+    toward_viewer = np.array(
+        [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
+    )
+    right = np.array([-math.sin(az), math.cos(az), 0.0])
+    up = np.cross(toward_viewer, right)
+    tri = v[f]
+    xy = np.stack([tri @ right, tri @ up], axis=-1)
+    _, normals, _ = face_geometry(v, f)
+    facing = normals @ toward_viewer
+    order = np.argsort(tri.mean(axis=1) @ toward_viewer)  # painter's algorithm: far first
+    return xy, order, 0.55 + 0.45 * np.abs(facing), facing > 0
