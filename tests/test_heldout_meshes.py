@@ -1,0 +1,42 @@
+"""The held-out meshes (tests/heldout_meshes.py) are where it says, as it says."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from heldout_meshes import HELDOUT, heldout_mesh, read_mesh
+
+from inspect_env.core.frames import make_T
+from inspect_env.core.intrinsics import Intrinsics
+from inspect_env.scene.coverage import camera_facing_faces, face_geometry, scan_coverage
+
+UNIT_M = {"mm": 1e-3, "m": 1.0}
+
+
+@pytest.mark.parametrize("entry", HELDOUT, ids=lambda m: m.name)
+def test_heldout_mesh_matches_its_entry(entry):
+    _, path = heldout_mesh(entry.name)
+    vertices, faces = read_mesh(path)
+    assert len(faces) == entry.n_triangles
+    np.testing.assert_allclose(np.ptp(vertices, axis=0), entry.extent, rtol=2e-3)
+    size_m = np.ptp(vertices, axis=0).max() * UNIT_M[entry.units] * entry.scale
+    assert 0.15 <= size_m <= 0.6  # the stated scale gives a part an inspection cell holds
+    # Outward winding: the faces at the bottom of the up axis face down, those at its top up.
+    centroids, normals, areas = face_geometry(vertices, faces)
+    z = centroids[:, 2]
+    low, high = z < z.min() + 0.05 * np.ptp(z), z > z.max() - 0.05 * np.ptp(z)
+    assert np.average(normals[low, 2], weights=areas[low]) < -0.3
+    assert np.average(normals[high, 2], weights=areas[high]) > 0.3
+
+
+def test_ring_gear_scanned_from_above_is_mostly_covered_but_not_its_tooth_flanks():
+    """Coverage on a real concave part: one head-on view 0.3 m above the scaled ring gear."""
+    entry, path = heldout_mesh("ring_gear")
+    vertices, faces = read_mesh(path)
+    vertices = vertices * UNIT_M[entry.units] * entry.scale
+    eligible = camera_facing_faces(vertices, faces)
+    assert 0.2 < eligible.mean() < 0.8
+    top = vertices[:, 2].max()
+    T = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, top + 0.3])[None]
+    cov = scan_coverage(vertices, faces, T, Intrinsics.d405(), 1 / 30, eligible=eligible)
+    assert 0.3 < cov.coverage_in_spec < cov.coverage_seen <= 1.0
