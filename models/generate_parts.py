@@ -112,15 +112,16 @@ BLADE_STACK_X_OVER_C = 0.4
 BLADE_N_CHORD, BLADE_N_SPAN = 61, 101  # points per surface (cosine spaced), span stations
 
 
-def blade() -> Mesh:
-    """The twisted NACA 2412 compressor blade (module docstring)."""
-    x = 0.5 * (1 - np.cos(np.linspace(0.0, math.pi, BLADE_N_CHORD)))
+def blade(n_chord: int = BLADE_N_CHORD, n_span: int = BLADE_N_SPAN) -> Mesh:
+    """The twisted NACA 2412 compressor blade (module docstring), ``4 (n_chord - 1)
+    (n_span - 1)`` triangles: ``blade(126, 201)`` is a 100k-triangle mesh for load tests."""
+    x = 0.5 * (1 - np.cos(np.linspace(0.0, math.pi, n_chord)))
     xu, yu, xl, yl = naca4(BLADE_SECTION, x)
     # One loop round the section: upper surface trailing edge -> leading edge, then the lower
     # surface back (the closed trailing edge is shared, the leading edge not repeated).
     sx = np.concatenate([xu[::-1], xl[1:-1]]) - BLADE_STACK_X_OVER_C
     sz = np.concatenate([yu[::-1], yl[1:-1]])
-    eta = np.linspace(0.0, 1.0, BLADE_N_SPAN)
+    eta = np.linspace(0.0, 1.0, n_span)
     chord = BLADE_CHORD_M[0] + (BLADE_CHORD_M[1] - BLADE_CHORD_M[0]) * eta
     twist = np.radians(BLADE_TWIST_DEG) * (eta - 0.5)
     # Section coordinates (chord -> world y, thickness -> world z), twisted about world x.
@@ -129,7 +130,7 @@ def blade() -> Mesh:
     span = np.broadcast_to(BLADE_SPAN_M * eta[None, :], cy.shape)
     vertices = np.stack([span, c * cy - s * cz, s * cy + c * cz], axis=-1).reshape(-1, 3)
     # The loop runs towards -y over the top (u) and the span towards +x (v): (-y) x (+x) = +z.
-    return _place(vertices), _grid_faces(len(sx), BLADE_N_SPAN, periodic_u=True)
+    return _place(vertices), _grid_faces(len(sx), n_span, periodic_u=True)
 
 
 DOOR_SIZE_M = (0.600, 0.400)

@@ -141,3 +141,14 @@ def test_door_crease_turns_the_slope_by_the_stated_angle(meshes):
     s_above = (mid[j + 1, 2] - mid[j, 2]) / (mid[j + 1, 1] - mid[j, 1])
     turn_deg = np.degrees(np.arctan(s_below) - np.arctan(s_above))
     assert turn_deg == pytest.approx(G.DOOR_CREASE_TURN_DEG, abs=0.3)
+
+
+def test_a_finer_blade_has_the_stated_count_and_the_same_shape(tmp_path: Path):
+    """``blade(126, 201)``: the 100k-triangle part a load-time test writes on the fly."""
+    vertices, faces = G.blade(126, 201)
+    assert len(faces) == 100_000
+    coarse, _ = G.blade()
+    np.testing.assert_allclose(np.ptp(vertices, axis=0), np.ptp(coarse, axis=0), atol=2e-4)
+    path = tmp_path / "blade_100k.stl"
+    path.write_bytes(G.stl_bytes(vertices, faces, "blade_100k"))
+    assert path.stat().st_size == 84 + 50 * 100_000
