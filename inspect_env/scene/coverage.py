@@ -336,7 +336,7 @@ def coverage_picture(
              "eligible; dark: back faces", fontsize=8)  # fmt: skip
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return path
 
