@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -155,14 +156,16 @@ class MeshRaycaster:
         v, f = check_mesh(vertices, faces)
         self._o3d = o3d
         self._scene = o3d.t.geometry.RaycastingScene()
+        # from_numpy shares memory: keep the arrays alive as long as the scene.
+        self._v32, self._f32 = v.astype(np.float32), f.astype(np.uint32)
         self._scene.add_triangles(
-            o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32))
+            o3d.core.Tensor.from_numpy(self._v32), o3d.core.Tensor.from_numpy(self._f32)
         )
 
     def first_hit(self, origins: F64, directions: F64) -> tuple[F64, NDArray[np.int64]]:
         """Distance along each unit ``direction`` [m] (inf: none) and the face hit (-1: none)."""
         rays = np.concatenate([origins, directions], axis=1).astype(np.float32)
-        out = self._scene.cast_rays(self._o3d.core.Tensor(rays))
+        out = self._scene.cast_rays(self._o3d.core.Tensor.from_numpy(rays))
         t = out["t_hit"].numpy().astype(np.float64)
         ids = out["primitive_ids"].numpy().astype(np.int64)
         ids[~np.isfinite(t)] = -1
@@ -290,10 +293,10 @@ def coverage_picture(
     vertices_world_m: F64,
     faces: NDArray[np.integer],
     scans: ScanCoverage | dict[str, ScanCoverage],
-    path,
+    path: str | Path,
     title: str | None = None,
     view_deg: tuple[float, float] = PICTURE_VIEW_DEG,
-):
+) -> Path:
     """A PNG of the part coloured by each face's best incidence [deg], one panel per scan.
 
     ``scans`` is one ``ScanCoverage`` or ``{label: ScanCoverage}`` (two policies side by
@@ -338,7 +341,7 @@ def coverage_picture(
         fig.suptitle(title, fontsize=11)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
-    return path
+    return Path(path)
 
 
 def _face_colours(scan: ScanCoverage, cmap, norm) -> F64:
