@@ -264,3 +264,27 @@ def _first(scan, mesh):
     n = len(mesh[1])
     return replace(scan, best_incidence_deg=scan.best_incidence_deg[:n], eligible=scan.eligible[:n],
                    face_area_m2=scan.face_area_m2[:n])  # fmt: skip
+
+
+def test_subdividing_a_coarse_plate_resolves_a_half_occlusion():
+    """Two triangles make a plate 0.3 of which (x < 0) the sheet leaves visible: judged at
+    their centroids (both at x > 0) it reads 0; split to 5 mm edges it reads the true 0.3."""
+    from inspect_env.scene.coverage import face_geometry, subdivide
+
+    coarse = grid([-0.03, 0.07], [-0.05, 0.05])
+    sheet = grid(np.linspace(0.0, 1.0, 3), np.linspace(-1.0, 1.0, 3), z=0.1)
+
+    def coverage(plate_mesh):
+        v, f = merge(plate_mesh, sheet)
+        eligible = np.arange(len(f)) < len(plate_mesh[1])
+        return scan_coverage(v, f, above(0.3)[None], K, DT_S, eligible=eligible)
+
+    assert coverage(coarse).coverage_in_spec == 0.0
+    v, f, parent = subdivide(*coarse, max_edge_m=0.005)
+    _, normals, areas = face_geometry(v, f)
+    assert areas.sum() == pytest.approx(0.01)  # the same plate
+    assert np.all(normals[:, 2] > 0.999)  # the same winding
+    assert set(parent) == {0, 1} and np.bincount(parent).min() > 100
+    tri = v[f]
+    assert np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max() <= 0.005
+    assert coverage((v, f)).coverage_in_spec == pytest.approx(0.3, abs=0.02)

@@ -147,6 +147,39 @@ def face_geometry(vertices: F64, faces: NDArray[np.integer]) -> tuple[F64, F64, 
     return tri.mean(axis=1), normals, 0.5 * norm
 
 
+def subdivide(
+    vertices: F64, faces: NDArray[np.integer], max_edge_m: float
+) -> tuple[F64, NDArray[np.int64], NDArray[np.int64]]:
+    """Split faces 1 -> 4 at their edge midpoints until no edge exceeds ``max_edge_m`` [m].
+
+    Coverage judges a face at its centroid; a coarse CAD export (large flat facets) gets a
+    finer map this way. Children keep their parent's winding. Returns the new vertices, faces
+    and, per new face, the index of the original face it came from. Split faces do not share
+    their new midpoints with unsplit neighbours (T-junctions): harmless for coverage and the
+    picture, not a mesh to simulate with.
+    """
+    v, f = check_mesh(vertices, faces)
+    if not (math.isfinite(max_edge_m) and max_edge_m > 0):
+        raise ConfigError(f"max_edge_m must be > 0 m, got {max_edge_m}")
+    parent = np.arange(len(f))
+    while True:
+        tri = v[f]
+        longest = np.linalg.norm(tri - np.roll(tri, -1, axis=1), axis=2).max(axis=1)
+        split = longest > max_edge_m
+        if not split.any():
+            return v, f, parent
+        a, b, c = (f[split, k] for k in range(3))
+        mid = (tri[split] + np.roll(tri[split], -1, axis=1)) / 2  # ab, bc, ca
+        base = len(v) + 3 * np.arange(split.sum())
+        ab, bc, ca = base, base + 1, base + 2
+        children = np.stack(
+            [np.stack(t, -1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))], 1
+        ).reshape(-1, 3)
+        v = np.concatenate([v, mid.reshape(-1, 3)])
+        f = np.concatenate([f[~split], children])
+        parent = np.concatenate([parent[~split], np.repeat(parent[split], 4)])
+
+
 class MeshRaycaster:
     """First hits of rays on a triangle mesh (Open3D ``RaycastingScene``, built once)."""
 
