@@ -180,15 +180,19 @@ WELD_BEAD_WIDTH_M = 0.010
 WELD_BEAD_HEIGHT_M = 0.0025
 WELD_RIPPLE_PITCH_M = 0.004
 WELD_RIPPLE_FRACTION = 0.08  # of the bead height
+WELD_RIPPLE_CHEVRON_PER_M = 40.0  # crests trail by 40 x^2 [m] off the centre line: chevrons
 WELD_UNDERCUT_DEPTH_M = 0.0003
+WELD_UNDERCUT_OFFSET_M = 0.0008  # groove centre beyond each toe
+WELD_UNDERCUT_WIDTH_M = 0.0005  # Gaussian half-width of the groove
 WELD_DISTORTION_DEG = 1.0
+WELD_FINE_HALF_WIDTH_M = 0.009  # meshed at 0.3 mm pitch: the bead, its toes and undercuts
 WELD_N_ALONG = 201
 
 
 def _weld_x() -> NDArray[np.float64]:
-    """Across-weld stations: 0.3 mm pitch over the bead and undercut, ~9 mm on the plates."""
-    fine = np.linspace(-0.009, 0.009, 61)
-    coarse = np.linspace(0.009, WELD_PLATE_M[0] / 2, 15)[1:]
+    """Across-weld stations: 0.3 mm pitch over the bead and undercut, ~10 mm on the plates."""
+    fine = np.linspace(-WELD_FINE_HALF_WIDTH_M, WELD_FINE_HALF_WIDTH_M, 61)
+    coarse = np.linspace(WELD_FINE_HALF_WIDTH_M, WELD_PLATE_M[0] / 2, 15)[1:]
     return np.concatenate([-coarse[::-1], fine, coarse])
 
 
@@ -198,9 +202,10 @@ def weld_plate() -> Mesh:
     X, Y = np.meshgrid(x, y, indexing="ij")
     half = WELD_BEAD_WIDTH_M / 2
     cap = np.clip(1 - (X / half) ** 2, 0.0, None)  # parabolic: toe slope 2 h / half = 45 deg
-    ripple = 1 + WELD_RIPPLE_FRACTION * np.sin(2 * math.pi * (Y + 40 * X**2) / WELD_RIPPLE_PITCH_M)
-    z = WELD_BEAD_HEIGHT_M * cap * ripple
-    z -= WELD_UNDERCUT_DEPTH_M * np.exp(-(((np.abs(X) - half - 0.0008) / 0.0005) ** 2))
+    phase = 2 * math.pi * (Y + WELD_RIPPLE_CHEVRON_PER_M * X**2) / WELD_RIPPLE_PITCH_M
+    z = WELD_BEAD_HEIGHT_M * cap * (1 + WELD_RIPPLE_FRACTION * np.sin(phase))
+    groove = (np.abs(X) - half - WELD_UNDERCUT_OFFSET_M) / WELD_UNDERCUT_WIDTH_M
+    z -= WELD_UNDERCUT_DEPTH_M * np.exp(-(groove**2))
     z += math.tan(math.radians(WELD_DISTORTION_DEG)) * np.abs(X)
     vertices = np.stack([X, Y, z], axis=-1).reshape(-1, 3)
     return _place(vertices), _grid_faces(len(x), len(y))
