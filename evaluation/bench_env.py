@@ -8,7 +8,8 @@ processes) with each perception. Our rows run the reference controller on the ra
 preset (a new seeded scene every 150 steps, or at an episode's end); only ``step`` is timed.
 The batched rows run ``--batched-calls`` calls of ``--num-envs`` scenes (episodes of 150
 steps, autoreset). Real-time factor = simulated seconds / wall seconds; ``x anchor`` =
-steps/s over the anchor's steps/s in the same round; ``steps/cpu-s`` counts the process's CPU
+steps/s over the anchor's steps/s in the same round (nan where ``--only`` leaves the
+anchor out); ``steps/cpu-s`` counts the process's CPU
 time instead of wall time (see ``_Clock``). With ``--repeat R`` the rows run R
 rounds, interleaved, and each figure is the median over the rounds. One process per row
 (``--procs`` for the batched rows).
@@ -17,6 +18,7 @@ rounds, interleaved, and each figure is the median over the rounds. One process 
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing
 import os
 import time
@@ -27,6 +29,7 @@ import numpy as np
 from inspect_env.core.cli_help import HelpFormatter
 
 ANCHOR_SHAPE = (424, 240)  # (width, height) of the anchor's depth render
+ANCHOR_ROW = "Pusher-v5 + 424x240 depth (anchor)"
 
 
 def bench_anchor(steps: int, seed: int = 0) -> dict[str, float]:
@@ -177,7 +180,7 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
     n, steps, procs, calls = args.num_envs, args.steps, args.procs, args.batched_calls
     tag = f"batched x{n}" + (f" x{procs} procs" if procs > 1 else "")
     return [
-        ("Pusher-v5 + 424x240 depth", lambda: bench_anchor(args.anchor_steps)),
+        (ANCHOR_ROW, lambda: bench_anchor(args.anchor_steps)),
         ("InspectSurface-v0 (image)", lambda: bench_variant(True, steps)),
         ("InspectSurfaceLite-v0", lambda: bench_variant(False, steps)),
         ("Lite, surrogate perception", lambda: bench_variant(False, steps, 0, "surrogate")),
@@ -190,6 +193,19 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
             lambda: bench_batched_procs(n, calls, procs, "surrogate"),
         ),
     ]
+
+
+def select_rows(
+    rows: list[tuple[str, Callable[[], dict[str, float]]]], only: list[str] | None
+) -> list[tuple[str, Callable[[], dict[str, float]]]]:
+    """The rows whose name contains any of ``only`` (case-insensitive; None or empty: all).
+
+    The anchor is a row like the others: ``--only Lite`` does not run Pusher-v5 (its ``x
+    anchor`` columns are then nan); ``--only Lite anchor`` does.
+    """
+    if not only:
+        return rows
+    return [row for row in rows if any(s.lower() in row[0].lower() for s in only)]
 
 
 def _load() -> str:
@@ -227,20 +243,21 @@ def main(argv: list[str] | None = None) -> int:
         "--repeat", type=int, default=1, metavar="N", help="interleaved rounds (medians)"
     )
     parser.add_argument(
-        "--only", nargs="*", metavar="NAME", help="rows whose name contains any of these"
+        "--only",
+        nargs="*",
+        metavar="NAME",
+        help="rows whose name contains any of these (the anchor only if named: 'anchor')",
     )
     args = parser.parse_args(argv)
-    rows = _rows(args)
-    if args.only:
-        keep = [r for r in rows[1:] if any(s.lower() in r[0].lower() for s in args.only)]
-        rows = rows[:1] + keep  # the anchor always runs: the ratios need it
+    rows = select_rows(_rows(args), args.only)
     results: dict[str, list[dict[str, float]]] = {name: [] for name, _ in rows}
     load0 = _load()
     for _ in range(args.repeat):
-        anchor: dict[str, float] = {}
+        anchor = {"steps_per_s": math.nan, "steps_per_cpu_s": math.nan}
         for name, run in rows:
             r = run()
-            anchor = anchor or dict(r)
+            if name == ANCHOR_ROW:
+                anchor = dict(r)
             r["x_anchor"] = r["steps_per_s"] / anchor["steps_per_s"]
             r["x_anchor_cpu"] = r["steps_per_cpu_s"] / anchor["steps_per_cpu_s"]
             results[name].append(r)

@@ -21,3 +21,41 @@ def test_anchor_renders_depth_each_step():
     r = bench_env.bench_anchor(steps=3)
     assert r["steps_per_s"] > 0
     assert r["real_time_factor"] / r["steps_per_s"] == pytest.approx(0.05)  # Pusher-v5 dt
+
+
+def _named_rows():
+    args = bench_env.argparse.Namespace(
+        num_envs=2, steps=1, procs=1, batched_calls=1, anchor_steps=1
+    )
+    return bench_env._rows(args)
+
+
+def test_only_lite_leaves_the_anchor_out():
+    names = [name for name, _ in bench_env.select_rows(_named_rows(), ["Lite"])]
+    assert names and all("Lite" in name for name in names)
+    assert bench_env.ANCHOR_ROW not in names
+
+
+def test_only_anchor_keeps_it_first_and_no_only_keeps_every_row():
+    rows = _named_rows()
+    names = [name for name, _ in bench_env.select_rows(rows, ["surrogate", "anchor"])]
+    assert names[0] == bench_env.ANCHOR_ROW and len(names) == 3
+    assert bench_env.select_rows(rows, None) == rows
+
+
+def test_main_only_lite_runs_no_pusher(monkeypatch, capsys):
+    def no_anchor(*_a, **_k):
+        raise AssertionError("the anchor ran under --only Lite")
+
+    fake = {
+        "steps_per_s": 10.0,
+        "steps_per_cpu_s": 5.0,
+        "real_time_factor": 0.3,
+        "median_ms": 1.0,
+        "p90_ms": 2.0,
+    }
+    monkeypatch.setattr(bench_env, "bench_anchor", no_anchor)
+    monkeypatch.setattr(bench_env, "bench_variant", lambda *a, **k: dict(fake))
+    assert bench_env.main(["--only", "InspectSurfaceLite", "--steps", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "Pusher" not in out and "InspectSurfaceLite" in out

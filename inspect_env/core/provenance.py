@@ -35,9 +35,8 @@ PACKAGES = ("mujoco", "gymnasium", "stable-baselines3", "torch", "open3d", "nump
 _SOURCE_DIR = Path(__file__).resolve().parent
 _GL_PROBE = """
 import os
-headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-if headless and "MUJOCO_GL" not in os.environ:
-    os.environ["MUJOCO_GL"] = "egl"  # as the renderers do (inspect_env.sensing.camera)
+from inspect_env.core.gl import choose_backend
+choose_backend()  # as ``import inspect_env`` does
 import mujoco
 ctx = mujoco.GLContext(16, 16)
 ctx.make_current()

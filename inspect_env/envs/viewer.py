@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.core.task import TASK
-from inspect_env.sensing.camera import _ensure_headless_gl
+from inspect_env.sensing.camera import check_gl
 
 AXIS_RGBA = (1.0, 0.85, 0.1, 1.0)
 TRUE_RGBA = (0.1, 0.8, 0.2, 1.0)
@@ -118,7 +118,7 @@ class ExternalView:
         """An (height, width, 3) uint8 image; ``target`` [m, world] is framed with the camera
         (``overlay.p_cam``), seen from beside ``base`` -> ``target``."""
         if self._renderer is None:
-            _ensure_headless_gl()
+            check_gl()
             self._renderer = mujoco.Renderer(self.model, self.height, self.width)
         p_cam = overlay.p_cam if overlay is not None else np.asarray(target, float)
         hit = overlay.hit if overlay is not None and overlay.hit is not None else target

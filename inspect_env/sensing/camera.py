@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from typing import Any
 
 import numpy as np
@@ -42,6 +41,7 @@ from numpy.typing import NDArray
 
 from inspect_env.core.constants import CAMERA_NAME
 from inspect_env.core.errors import ConfigError, PerceptionError
+from inspect_env.core.gl import rendering_problem
 from inspect_env.core.intrinsics import Intrinsics
 
 DEPTH_ZNEAR_M = 0.005  # below every D405 min-Z (40 mm at 424x240)
@@ -76,11 +76,13 @@ def set_depth_clip(
     model.vis.map.zfar = zfar_m / extent
 
 
-def _ensure_headless_gl() -> None:
-    """Default MUJOCO_GL to EGL where there is no display (before mujoco picks a backend)."""
-    if "MUJOCO_GL" not in os.environ and sys.platform.startswith("linux"):
-        if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
-            os.environ["MUJOCO_GL"] = "egl"
+def check_gl() -> None:
+    """Raise ``PerceptionError`` where rendering cannot work in this process (mujoco took the
+    display backend and there is no display; :mod:`inspect_env.core.gl`), before a GL call
+    dies in ``gladLoadGL``."""
+    problem = rendering_problem()
+    if problem is not None:
+        raise PerceptionError(problem)
 
 
 class DepthRenderer:
@@ -121,8 +123,8 @@ class DepthRenderer:
                 "GL context; rendering here would hang. Fork before the first render, or start "
                 "workers with the 'spawn' or 'forkserver' method"
             )
-        _ensure_headless_gl()
-        import mujoco  # after MUJOCO_GL is settled
+        check_gl()
+        import mujoco
 
         cam_id = mujoco.mj_name2id(self._model, mujoco.mjtObj.mjOBJ_CAMERA, self.camera)
         if cam_id < 0:
