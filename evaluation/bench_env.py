@@ -95,7 +95,7 @@ def bench_batched(
     from inspect_env.controllers.policy import AdmittancePolicy
 
     envs = gym.make_vec(
-        "InspectSurfaceLite-v0",
+        "InspectSurfaceLite-v1",
         num_envs=num_envs,
         vectorization_mode="vector_entry_point",
         max_episode_steps=150,
@@ -181,8 +181,8 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
     tag = f"batched x{n}" + (f" x{procs} procs" if procs > 1 else "")
     return [
         (ANCHOR_ROW, lambda: bench_anchor(args.anchor_steps)),
-        ("InspectSurface-v0 (image)", lambda: bench_variant(True, steps)),
-        ("InspectSurfaceLite-v0", lambda: bench_variant(False, steps)),
+        ("InspectSurface-v1 (image)", lambda: bench_variant(True, steps)),
+        ("InspectSurfaceLite-v1", lambda: bench_variant(False, steps)),
         ("Lite, surrogate perception", lambda: bench_variant(False, steps, 0, "surrogate")),
         (
             f"Lite {tag}, pipeline",

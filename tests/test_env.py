@@ -23,9 +23,9 @@ def lite():
 @pytest.mark.parametrize(
     "env_id, kwargs",
     [
-        ("InspectSurface-v0", {}),
-        ("InspectSurfaceLite-v0", {}),
-        ("InspectSurfaceLite-v0", {"perception_model": "surrogate"}),
+        ("InspectSurface-v1", {}),
+        ("InspectSurfaceLite-v1", {}),
+        ("InspectSurfaceLite-v1", {"perception_model": "surrogate"}),
     ],
 )
 def test_gymnasium_and_sb3_checkers_pass_without_warnings(env_id, kwargs):
@@ -236,7 +236,7 @@ def test_fused_estimator_is_selectable_and_aligns():
 )
 def test_bad_config_values_are_refused_with_the_valid_range(option, value, message):
     with pytest.raises(ConfigError, match=message):
-        gym.make("InspectSurfaceLite-v0", **{option: value})
+        gym.make("InspectSurfaceLite-v1", **{option: value})
 
 
 def test_rgb_view_draws_the_axis_and_both_normals():
@@ -267,7 +267,7 @@ def test_record_video_writes_an_mp4(tmp_path):
     from gymnasium.wrappers import RecordVideo
 
     env = gym.make(
-        "InspectSurfaceLite-v0",
+        "InspectSurfaceLite-v1",
         render_mode="rgb_array",
         perception_model="surrogate",
         episode_s=0.5,

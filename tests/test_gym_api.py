@@ -12,7 +12,7 @@ from gymnasium.utils.env_checker import data_equivalence
 
 import inspect_env  # noqa: F401  (registers the ids)
 
-IDS = ("InspectSurface-v0", "InspectSurfaceLite-v0")
+IDS = ("InspectSurface-v1", "InspectSurfaceLite-v1")
 ACTION = np.array([0.02, -0.01, 0.0, 0.05, -0.04, 0.01], np.float32)
 
 

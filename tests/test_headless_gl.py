@@ -74,14 +74,14 @@ def test_env_renders_depth_and_rgb_without_display_or_mujoco_gl():
         import numpy as np
         import inspect_env
 
-        env = gym.make("InspectSurface-v0", render_mode="depth_array")
+        env = gym.make("InspectSurface-v1", render_mode="depth_array")
         obs, _ = env.reset(seed=0)
         depth = env.render()
         assert depth.shape == (240, 424) and np.isfinite(depth).all(), depth.shape
         seen = depth[depth > 0]
         assert seen.size > 0.5 * depth.size and 0.07 < np.median(seen) < 0.6, np.median(seen)
         env.close()
-        env = gym.make("InspectSurfaceLite-v0", render_mode="rgb_array")
+        env = gym.make("InspectSurfaceLite-v1", render_mode="rgb_array")
         env.reset(seed=0)
         env.step(np.zeros(6, np.float32))
         rgb = env.render()
@@ -103,7 +103,7 @@ def test_mujoco_imported_first_is_named_not_a_glad_error():
         import gymnasium as gym
         import inspect_env
 
-        gym.make("InspectSurface-v0").reset(seed=0)
+        gym.make("InspectSurface-v1").reset(seed=0)
         """
     )
     assert done.returncode != 0
@@ -136,7 +136,7 @@ def test_record_video_without_display_or_mujoco_gl(tmp_path):
         import inspect_env
         from gymnasium.wrappers import RecordVideo
 
-        env = RecordVideo(gym.make("InspectSurfaceLite-v0", render_mode="rgb_array"),
+        env = RecordVideo(gym.make("InspectSurfaceLite-v1", render_mode="rgb_array"),
                           {str(tmp_path)!r}, disable_logger=True)
         env.reset(seed=0)
         for _ in range(5):

@@ -140,7 +140,7 @@ def test_a_policy_built_for_an_env_runs_at_its_rate_for_fifteen_seconds(hz):
 
     import inspect_env  # noqa: F401 - registers the ids
 
-    env = gym.make("InspectSurfaceLite-v0", ctrl_hz=hz, perception_model="surrogate")
+    env = gym.make("InspectSurfaceLite-v1", ctrl_hz=hz, perception_model="surrogate")
     policy = AdmittancePolicy.for_env(env)
     assert policy.ctrl_dt_s == pytest.approx(1.0 / hz)
     assert env.spec.max_episode_steps == 15 * hz  # the limit is 15 s at any rate

@@ -120,7 +120,7 @@ def test_bad_config_and_action_are_refused():
 @pytest.mark.parametrize("mode", ["direct", "residual"])
 def test_wrapper_spaces_and_steps(mode):
     env = PolicyIO(
-        gym.make("InspectSurfaceLite-v0", perception_model="surrogate", max_episode_steps=5),
+        gym.make("InspectSurfaceLite-v1", perception_model="surrogate", max_episode_steps=5),
         mode=mode,
     )
     obs, _ = env.reset(seed=0)

@@ -44,7 +44,7 @@ def _tiny_run(path: Path, out: Path, seeds=("3",)) -> int:
 def test_shipped_files_are_valid_for_their_algorithm():
     assert {p.name for p in FILES} >= {"ppo.yml", "ppo_residual.yml", "sac_residual.yml"}
     for path in FILES:
-        hp = zoo.load_hyperparams(path, "InspectSurfaceLite-v0", path.stem.split("_")[0])
+        hp = zoo.load_hyperparams(path, "InspectSurfaceLite-v1", path.stem.split("_")[0])
         assert zoo.wrapper_options(hp, PolicyIO) is not None
 
 
@@ -80,9 +80,9 @@ def test_saved_model_acts_as_in_training(runs, stem):
     io = loaded.io
     algo = getattr(sb3, loaded.algorithm)
     model = algo.load(str(path), device="cpu")
-    env = gym.make("InspectSurfaceLite-v0", perception_model="surrogate")
+    env = gym.make("InspectSurfaceLite-v1", perception_model="surrogate")
     wrapped = PolicyIO(
-        gym.make("InspectSurfaceLite-v0", perception_model="surrogate"), **io.as_dict()
+        gym.make("InspectSurfaceLite-v1", perception_model="surrogate"), **io.as_dict()
     )
     obs, _ = env.reset(seed=5)
     vec, _ = wrapped.reset(seed=5)
@@ -123,11 +123,11 @@ def _write(tmp_path: Path, text: str) -> Path:
 @pytest.mark.parametrize(
     "extra, env, algo, match",
     [
-        ("  n_epoch: 3\n", "InspectSurfaceLite-v0", "ppo", r"n_epoch.*valid keys"),
-        ("", "InspectSurface-v9", "ppo", "valid: InspectSurfaceLite-v0"),
-        ("  n_epochs: 3\n", "InspectSurfaceLite-v0", "sac", r"written for ppo.*valid algorithms"),
-        ("  policy_kwargs: \"__import__('os')\"\n", "InspectSurfaceLite-v0", "ppo", "only"),
-        ("  frame_stack: 2\n", "InspectSurfaceLite-v0", "ppo", "not supported"),
+        ("  n_epoch: 3\n", "InspectSurfaceLite-v1", "ppo", r"n_epoch.*valid keys"),
+        ("", "InspectSurface-v9", "ppo", "valid: InspectSurfaceLite-v1"),
+        ("  n_epochs: 3\n", "InspectSurfaceLite-v1", "sac", r"written for ppo.*valid algorithms"),
+        ("  policy_kwargs: \"__import__('os')\"\n", "InspectSurfaceLite-v1", "ppo", "only"),
+        ("  frame_stack: 2\n", "InspectSurfaceLite-v1", "ppo", "not supported"),
     ],
 )
 def test_bad_files_are_refused_with_the_valid_choices(tmp_path, extra, env, algo, match):
@@ -164,13 +164,13 @@ def test_rl_zoo3_trains_with_our_file(tmp_path):
     if importlib.util.find_spec("rl_zoo3") is None:
         pytest.skip("rl_zoo3 not installed (pip install -e .[zoo])")
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env",
-           "InspectSurfaceLite-v0", "--gym-packages", "inspect_env", "--conf-file",
+           "InspectSurfaceLite-v1", "--gym-packages", "inspect_env", "--conf-file",
            str(HP / "ppo.yml"), "-n", "128", "--eval-freq", "-1", "--log-folder",
            str(tmp_path), "--seed", "1", "--hyperparams", "n_envs:2", "n_steps:64",
            "batch_size:64"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert list(tmp_path.glob("ppo/InspectSurfaceLite-v0_*/InspectSurfaceLite-v0.zip"))
+    assert list(tmp_path.glob("ppo/InspectSurfaceLite-v1_*/InspectSurfaceLite-v1.zip"))
 
 
 @pytest.mark.parametrize("name, mode", [("residual_ppo", "residual"), ("direct_ppo", "direct")])

@@ -50,7 +50,7 @@ def _actions(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def test_make_vec_returns_the_batched_env():
-    envs = gym.make_vec("InspectSurfaceLite-v0", num_envs=3, **SURROGATE)
+    envs = gym.make_vec("InspectSurfaceLite-v1", num_envs=3, **SURROGATE)
     try:
         assert isinstance(envs.unwrapped, InspectSurfaceVectorEnv)
         assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
@@ -64,9 +64,9 @@ def test_make_vec_returns_the_batched_env():
 @pytest.mark.parametrize(
     ("env_id", "kwargs", "n", "steps"),
     [
-        ("InspectSurfaceLite-v0", SURROGATE, 5, 130),
-        ("InspectSurfaceLite-v0", {}, 3, 45),
-        ("InspectSurface-v0", {}, 2, 25),
+        ("InspectSurfaceLite-v1", SURROGATE, 5, 130),
+        ("InspectSurfaceLite-v1", {}, 3, 45),
+        ("InspectSurface-v1", {}, 2, 25),
     ],
 )
 def test_batched_equals_sync_over_random_scenes_and_autoresets(env_id, kwargs, n, steps):
@@ -90,7 +90,7 @@ def test_batched_equals_sync_over_random_scenes_and_autoresets(env_id, kwargs, n
 
 
 def test_reset_mask_and_seed_list_match_sync():
-    batched, sync = _pair("InspectSurfaceLite-v0", 3, **SURROGATE)
+    batched, sync = _pair("InspectSurfaceLite-v1", 3, **SURROGATE)
     try:
         _same(batched.reset(seed=[4, 7, 9]), sync.reset(seed=[4, 7, 9]), "reset")
         a = np.zeros((3, 6), np.float32)
@@ -177,7 +177,7 @@ def test_sb3_adapter_equals_dummy_vec_env():
     ours = InspectSurfaceSB3VecEnv(n, include_depth=False, max_episode_steps=15, **SURROGATE)
 
     def make():
-        return gym.make("InspectSurfaceLite-v0", max_episode_steps=15, **SURROGATE)
+        return gym.make("InspectSurfaceLite-v1", max_episode_steps=15, **SURROGATE)
 
     ref = DummyVecEnv([make] * n)
     try:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import importlib
 import json
 import re
+import warnings
 import zipfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -42,8 +43,10 @@ from numpy.typing import NDArray
 
 from inspect_env.controllers.admittance import AdmittanceConfig
 from inspect_env.controllers.policy import AdmittancePolicy, Policy
-from inspect_env.core.errors import InspectEnvError, ModelError
+from inspect_env.core.errors import EnvVersionWarning, InspectEnvError, ModelError
 from inspect_env.envs.observation import ObservationConfig, observation_space
+from inspect_env.envs.registration import env_id as registered_id
+from inspect_env.envs.registration import version_mismatch
 from inspect_env.training.policy_io import (
     PolicyIOConfig,
     direct_action,
@@ -80,6 +83,12 @@ class LoadedModel:
     needs_image: bool
     io: PolicyIOConfig | None = None
 
+    @property
+    def env_id(self) -> str | None:
+        """The env id the model was trained on, from its run config (None: not recorded)."""
+        recorded = self.run_config.get("env_id")
+        return str(recorded) if recorded is not None else None
+
     def describe(self) -> dict[str, Any]:
         r = self.residual
         return {
@@ -88,7 +97,19 @@ class LoadedModel:
             "residual": r is not None,
             "residual_scale": None if r is None else r.scale,
             "interface": None if self.io is None else self.io.mode,
+            "trained_on": self.env_id,
         }
+
+
+def warn_on_version(loaded: LoadedModel, env_id: str | None = None) -> str | None:
+    """Warn (``EnvVersionWarning``) where ``loaded`` was trained on another version of its id
+    than ``env_id`` (default: the current version of the id with or without the image, as
+    the model needs it: what the harness and the bridge build); returns the message or None."""
+    target = env_id if env_id is not None else registered_id(loaded.needs_image)
+    message = version_mismatch(loaded.env_id, target)
+    if message is not None:
+        warnings.warn(f"{loaded.path}: {message}", EnvVersionWarning, stacklevel=2)
+    return message
 
 
 RUN_CONFIG_ENTRY = "inspect_env_run_config.json"  # the run config inside the model's zip
@@ -460,16 +481,19 @@ def _importable(spec: str) -> ResolvedPolicy:
     return ResolvedPolicy(spec, make, spec, spec)
 
 
-def resolve_policy(spec: str | Path) -> ResolvedPolicy:
+def resolve_policy(spec: str | Path, env_id: str | None = None) -> ResolvedPolicy:
     """The one way a policy is named, in ``inspect-env eval`` and ``inspect-env bridge`` alike:
     one of ``NAMED_POLICIES``, a saved stable-baselines3 model (``.zip``; checked against the
-    env's spaces now, see :func:`load_model`) or ``module:attr`` (a ``Policy`` object, or a
-    class built without arguments). ``InspectEnvError`` names what is wrong."""
+    env's spaces now, see :func:`load_model`, and warned about where it was trained on another
+    version of the env id than ``env_id``, see :func:`warn_on_version`) or ``module:attr`` (a
+    ``Policy`` object, or a class built without arguments). ``InspectEnvError`` names what is
+    wrong."""
     spec = str(spec)
     if spec in NAMED_POLICIES:
         return _named(spec)
     if spec.endswith(".zip"):
         loaded = load_model(spec)
+        warn_on_version(loaded, env_id)
 
         def make(controller: AdmittanceConfig | None, ctrl_dt_s: float) -> Policy:
             return ModelPolicy(loaded, controller, ctrl_dt_s)

@@ -55,6 +55,7 @@ from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
+from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.training.policies import (
     LoadedModel,
@@ -242,6 +243,7 @@ def make_run_config(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]
         "residual_scale": res.scale,
         "residual_config": res.as_dict(),
         "controller": asdict(AdmittanceConfig()),
+        "env_id": LITE_ENV_ID,  # the reward version trained on (its weights + train_reward)
         "env": env_kwargs(args, training=False),
         "train_reward": flags["reward"] or {},
         "seed": args.seed,

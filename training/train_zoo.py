@@ -2,7 +2,7 @@
 
 Usage::
 
-    inspect-env train --config training/hyperparams/ppo.yml [--env InspectSurfaceLite-v0]
+    inspect-env train --config training/hyperparams/ppo.yml [--env InspectSurfaceLite-v1]
         [--algo ppo|sac] [--seed S [S ...]] [--timesteps N] [--out DIR] [--name NAME] [...]
 
 The file is the one rl-zoo3 reads (:mod:`inspect_env.training.zoo`); the algorithm comes from
@@ -38,11 +38,12 @@ from typing import Any
 import gymnasium as gym
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
 EXIT_BAD_INPUT = 2
-ENV_IDS = ("InspectSurfaceLite-v0",)  # image-free: PolicyIO builds a vector observation
+ENV_IDS = (LITE_ENV_ID,)  # image-free: PolicyIO builds a vector observation
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add = p.add_argument
     add("--config", type=Path, required=True, help="rl-zoo3 hyperparameter file (.yml)")
-    add("--env", default="InspectSurfaceLite-v0", choices=ENV_IDS, help="env id in the file")
+    add("--env", default=LITE_ENV_ID, choices=ENV_IDS, help="env id in the file")
     add("--algo", choices=zoo.ALGOS, default=None, help="default: from the file name")
     add("--seed", type=int, nargs="+", default=[0], help="one training run per seed")
     add("--timesteps", type=int, default=None, help="override the file's n_timesteps")

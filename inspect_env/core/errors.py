@@ -33,3 +33,7 @@ class BridgeError(InspectEnvError):
 
 class SafetyStop(BridgeError):
     """The safety supervisor stopped the arm; the message says which check tripped."""
+
+
+class EnvVersionWarning(UserWarning):
+    """A saved policy runs on another version of its env id than the one it was trained on."""

@@ -78,14 +78,29 @@ def _config(
     if config.include_depth != include_depth:
         raise ConfigError(
             f"config.include_depth={config.include_depth} disagrees with this env id's "
-            f"include_depth={include_depth} (InspectSurface-v0 has the depth image, "
-            "InspectSurfaceLite-v0 has not)"
+            f"include_depth={include_depth} (InspectSurface-v1 has the depth image, "
+            "InspectSurfaceLite-v1 has not)"
         )
     return config
 
 
 class InspectSurfaceEnv(gym.Env):
-    """Gymnasium env of surface alignment; see the module docstring for spaces and timing."""
+    """Gymnasium env of surface alignment; see the module docstring for spaces and timing.
+
+    Registered as ``InspectSurface-v1`` (depth image in the observation) and
+    ``InspectSurfaceLite-v1`` (without); :mod:`inspect_env.envs.registration`.
+
+    Version History:
+
+    - v1: the reward of issue 14 (``RewardWeights()``): +1 a step within the 1 deg band
+      (``in_band``), -100 on the step that terminates (``terminated``), -0.02 per degree of
+      error (was -0.1), operator tracking -1 (was -10). Observations, actions, dynamics,
+      termination and ``info`` but the reward are those of v0 (``scripts/dev/behaviour_hash.py
+      --no-reward`` prints the same hashes for both). The shipped RL policies are trained on it.
+    - v0: first release. Still registered, with its reward
+      (:data:`inspect_env.envs.rewards.REWARD_WEIGHTS_V0`: every step negative, ending an
+      episode free); ``info["reward_terms"]`` carries v1's terms, weighted 0 where v0 had none.
+    """
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 30}
 

@@ -23,8 +23,13 @@ import numpy as np
 from inspect_env.envs.config import EnvConfig, RewardWeights
 from inspect_env.scene.truth import AxisTruth
 
+# The ids' -v0 reward, the default before issue 14 (inspect_env.envs.registration): every step
+# negative and ending an episode free. in_band and terminated did not exist (weight 0).
+REWARD_WEIGHTS_V0 = RewardWeights(
+    alignment_deg=-0.1, in_band=0.0, terminated=0.0, operator_tracking=-10.0
+)
 MISSING_ERROR_DEG = 90.0  # alignment term when the optical axis misses the surface
-IN_BAND_DEG = 1.0  # the convergence band of the harness (training.metrics.BAND_DEG)
+IN_BAND_DEG = 1.0  # the convergence band of the harness (envs.metrics.BAND_DEG)
 
 
 def reward_terms(

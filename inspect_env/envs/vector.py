@@ -3,7 +3,7 @@
 A ``gymnasium.vector.VectorEnv`` over N :class:`InspectSurfaceEnv` (the same config each), the
 ids' ``vector_entry_point``::
 
-    envs = gymnasium.make_vec("InspectSurfaceLite-v0", num_envs=16,
+    envs = gymnasium.make_vec("InspectSurfaceLite-v1", num_envs=16,
                               vectorization_mode="vector_entry_point", perception_model="surrogate")
 
 What a step does once for the whole batch instead of once per env: the action check and clip

@@ -4,8 +4,9 @@ A refactor that must not change behaviour prints the same hashes before and afte
 
     MUJOCO_GL=egl .venv/bin/python scripts/dev/behaviour_hash.py [--steps 240]
 
-Each variant runs the reference controller from seeds 0, 1, 2 with a random perturbation of
-its action (so the hash covers more than the controller's own path).
+``--env-version 0`` hashes the ``-v0`` ids (their own reward; with ``--no-reward`` the same
+hashes as ``-v1``). Each variant runs the reference controller from seeds 0, 1, 2 with a
+random perturbation of its action (so the hash covers more than the controller's own path).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import gymnasium as gym
 import numpy as np
 
 import inspect_env  # noqa: F401  (registers the ids)
+from inspect_env.envs.registration import ENV_VERSION
 
 
 def _admittance():
@@ -30,18 +32,18 @@ def _admittance():
 
 
 VARIANTS = {
-    "image": ("InspectSurface-v0", {}),
-    "lite": ("InspectSurfaceLite-v0", {}),
-    "surrogate": ("InspectSurfaceLite-v0", {"perception_model": "surrogate"}),
-    "fused": ("InspectSurfaceLite-v0", {"estimator": "fused"}),
+    "image": ("InspectSurface", {}),
+    "lite": ("InspectSurfaceLite", {}),
+    "surrogate": ("InspectSurfaceLite", {"perception_model": "surrogate"}),
+    "fused": ("InspectSurfaceLite", {"estimator": "fused"}),
     "scan": (
-        "InspectSurfaceLite-v0",
+        "InspectSurfaceLite",
         {
             "operator": {"kind": "scan", "speed_mps": 0.02},
             "surface_kinds": ("sphere", "cyl_concave"),
         },
     ),
-    "paper": ("InspectSurfaceLite-v0", {"preset": "paper"}),
+    "paper": ("InspectSurfaceLite", {"preset": "paper"}),
 }
 
 
@@ -88,9 +90,13 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=240)
     p.add_argument("--only", nargs="*", default=list(VARIANTS))
     p.add_argument("--no-reward", action="store_true", help="leave the reward and its terms out")
+    p.add_argument(
+        "--env-version", type=int, default=ENV_VERSION, help=f"id version (default {ENV_VERSION})"
+    )
     args = p.parse_args()
     for name in args.only:
-        env_id, options = VARIANTS[name]
+        env_name, options = VARIANTS[name]
+        env_id = f"{env_name}-v{args.env_version}"
         print(f"{name:10s} {run(env_id, options, args.steps, not args.no_reward)}", flush=True)
 
 

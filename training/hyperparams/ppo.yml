@@ -1,9 +1,9 @@
 # PPO from random weights, no base controller (issue 14): the policy commands the camera twist.
-# rl-zoo3 format: python -m rl_zoo3.train --algo ppo --env InspectSurfaceLite-v0 \
+# rl-zoo3 format: python -m rl_zoo3.train --algo ppo --env InspectSurfaceLite-v1 \
 #   --gym-packages inspect_env --conf-file training/hyperparams/ppo.yml
 # inspect-env train --config training/hyperparams/ppo.yml --seed 0 1 2
 # Why each choice: training/hyperparams/README.md.
-InspectSurfaceLite-v0:
+InspectSurfaceLite-v1:
   n_timesteps: 100000
   policy: MlpPolicy
   n_envs: 8

@@ -1,9 +1,9 @@
 # PPO residual on the admittance law from a zero residual (issue 14): no behaviour cloning.
-# rl-zoo3 format: python -m rl_zoo3.train --algo ppo --env InspectSurfaceLite-v0 \
+# rl-zoo3 format: python -m rl_zoo3.train --algo ppo --env InspectSurfaceLite-v1 \
 #   --gym-packages inspect_env --conf-file training/hyperparams/ppo_residual.yml
 # (rl-zoo3 starts the residual from its random initial weights; inspect-env train zeroes the
 # mean layer first.) Why each choice: training/hyperparams/README.md.
-InspectSurfaceLite-v0:
+InspectSurfaceLite-v1:
   n_timesteps: 50000
   policy: MlpPolicy
   n_envs: 8

@@ -1,9 +1,9 @@
 # SAC residual on the admittance law from a zero residual (issue 14): no behaviour cloning,
 # no frozen actor. rl-zoo3 format: python -m rl_zoo3.train --algo sac \
-#   --env InspectSurfaceLite-v0 --gym-packages inspect_env --conf-file training/hyperparams/sac_residual.yml
+#   --env InspectSurfaceLite-v1 --gym-packages inspect_env --conf-file training/hyperparams/sac_residual.yml
 # (rl-zoo3 starts from random actor weights; inspect-env train zeroes the mean layer first.)
 # Why each choice: training/hyperparams/README.md.
-InspectSurfaceLite-v0:
+InspectSurfaceLite-v1:
   n_timesteps: 40000
   policy: MlpPolicy
   n_envs: 4
