@@ -21,16 +21,9 @@ Pipeline (:func:`estimate_normal`):
    own normal uncertainty, a one-sided patch, PCA vs fit): a failed check gives
    ``valid=False`` with the reason, never NaN.
 
-ROI trade-off (``tests/test_perception.py``): a larger ROI averages more points over a longer
-lever arm (d405 planes: median 0.19 deg at roi_frac 0.15 -> 0.14 deg at 0.5, the rest being
-the systematic term) but curvature bias grows with the patch (noise-free sphere of 0.1 m:
-0.002 deg -> 0.07 deg; 5 cm cylinder: 0.01 -> 0.05 deg). Wavy surfaces decided the default
-0.15 (36 px at 424x240): with a wavelength of 0.1-0.3 m the normal turns inside a 0.3 ROI
-(about 0.1 m on the surface at 0.3 m) and the noise-free fit was 1.8-3.7 deg off on the worst
-seeds (0.6-1.3 deg at 0.15). Closed loop, randomised, d405: success 47/50 -> 50/50 and final
-error median 0.19 -> 0.16 deg on seeds 100-149, not used to choose it (47 -> 49/50 on 0-49).
-On strongly curved surfaces the patch shrinks with the radius whatever the ROI,
-so noise, not bias, limits them: 5 cm radii at 0.3-0.45 m are often ``valid=False``.
+ROI size: a larger ROI averages more points, a smaller one holds less curvature bias; the
+default ``roi_frac`` 0.15 was chosen on wavy surfaces. The measurements behind it are in
+``docs/perception.md`` (ROI trade-off).
 """
 
 from __future__ import annotations

@@ -25,10 +25,6 @@ multiplies its magnitude):
   from this term alone (tilt angle ~ Z g / B), the order of the paper's 0.4 deg final error
   on hardware (which also holds control error).
 
-Plane fits with :func:`inspect_env.perception.estimator.estimate_normal` (default ROI, 0.15-0.45 m,
-tilt 0-60 deg, 600 poses): d405 preset median 0.17 / p95 0.42 deg; without the systematic
-term 0.11 / 0.26; systematic alone 0.12 / 0.33; correlated alone 0.07 / 0.20; axial alone
-0.06 / 0.18; ideal 0.0000.
 - flying pixels: at depth discontinuities (a jump > 2 % of depth between neighbours) one pixel
   of each pair is, with probability 0.5, replaced by a random mixture of the two depths, as
   stereo windows straddling an edge do.
@@ -40,6 +36,7 @@ term 0.11 / 0.26; systematic alone 0.12 / 0.33; correlated alone 0.07 / 0.20; ax
 - quantisation: depth units of 0.1 mm (the D405 default depth scale).
 
 Randomness comes only from the ``numpy.random.Generator`` passed in (the env's ``np_random``).
+What each term does to a plane fit, measured, is in ``docs/perception.md``.
 """
 
 from __future__ import annotations

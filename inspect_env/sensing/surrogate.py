@@ -2,9 +2,10 @@
 
 Selected with ``EnvConfig.perception_model = "surrogate"`` (image-free envs only). The default,
 ``"pipeline"``, ray-casts every ROI pixel and runs the full estimator (RANSAC, quadric,
-checks): 1-5 ms a frame, most of an image-free step. The surrogate costs ~0.1 ms and keeps
-the error terms that decide the closed-loop result, by sending a sparse depth image through
-the same error model instead of drawing errors from fitted statistics:
+checks), most of an image-free step's time. The surrogate costs a small fraction of that
+(timings: ``docs/env.md``, ``docs/benchmarks.md``) and keeps the error terms that decide the
+closed-loop result, by sending a sparse depth image through the same error model instead of
+drawing errors from fitted statistics:
 
 1. the true surface's tangent plane where the optical axis meets it (one ``mj_ray``, the hit
    the env's ground truth uses, and the surface's analytic normal there): a perfect local
@@ -25,8 +26,8 @@ the same error model instead of drawing errors from fitted statistics:
 Not valid when the axis misses the surface (table or nothing), the hit is out of the D405
 range, or fewer than half the grid sees the plane in front of the camera; the pipeline can
 also reject a frame the surrogate accepts (edges in the ROI, very curved or grazing views).
-Agreement with the pipeline is measured in ``tests/test_perception_surrogate.py`` and in the
-README (closed loop on the randomised preset).
+Agreement with the pipeline is measured in ``tests/test_perception_surrogate.py`` and in
+``docs/env.md`` (closed loop on the randomised preset).
 """
 
 from __future__ import annotations
