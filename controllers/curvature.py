@@ -13,7 +13,7 @@ pivot (where the optical axis meets the surface, ``p = s z`` with ``s`` the stan
 Shape: ``K`` (3, 3) the shape operator in the tangent plane, ``dn = K dp`` for a step ``dp``
 of the surface point along the surface (a convex sphere of radius R: ``K = P_t / R``; a
 concave one ``-P_t / R``; ``P_t = I - n n^T``). It comes from the base-frame fusion of the
-frames' normals and pivots (``perception/fusion.py``): the change of the normal with the
+frames' normals and pivots (``inspect_env/perception/fusion.py``): the change of the normal with the
 pivot's travel, learned while the operator scans; the policy feeds it the observation's
 estimate with the TCP pose of its capture (``latency_frames`` old).
 
@@ -43,7 +43,7 @@ Error input: while the operator commands motion along the surface, the law align
 fused estimate mapped to the pose *now*, which takes out the frame of perception latency with
 the learned curvature (``"moving"``, the default); with the camera still, on the raw
 per-frame estimate, as the paper's law does (there the fusion's averaging only delays the
-convergence, README). ``"fused"`` and ``"raw"`` use one of them always.
+convergence, docs/scanning.md). ``"fused"`` and ``"raw"`` use one of them always.
 
 Fall-back: no valid fused surface, fewer than ``min_fused_frames`` fused frames, or a
 curvature along the motion less certain than ``max_curvature_sigma_per_m`` (1 sigma): no
@@ -73,7 +73,7 @@ Z_CAM = np.array([0.0, 0.0, 1.0])
 ERROR_SOURCES = ("moving", "fused", "raw")
 # The fusion's curvature random walk for scanning: with the fusion's default (2 1/(m sqrt s))
 # the curvature is forgotten faster than a scan at 0.02 m/s observes it, and the feed-forward
-# stays gated off on most cylinders (README, "Scanning curved parts"; tuned on scan seeds 0-29).
+# stays gated off on most cylinders (docs/scanning.md; tuned on scan seeds 0-29).
 SCAN_FUSION = {"curvature_walk_per_m_sqrt_s": 0.5}
 
 

@@ -3,7 +3,7 @@
 Why: what is left of the final alignment error is the D405's per-episode stereo calibration
 error, a tilt of every plane it sees that is fixed in the camera and grows with range (a
 disparity error linear across the image tilts a plane by ``Z g / B``). Averaging frames at one
-standoff cannot see it (README, "Fusing normals over time"); changing the range can.
+standoff cannot see it (docs/fusion.md); changing the range can.
 
 How: once the estimated error is below ``start_deg``, the camera dips along its optical axis
 to ``near_m`` and comes back (at ``speed_mps``) while the admittance law keeps aligning (its
@@ -20,7 +20,7 @@ on uncorrected). Each leg of the dip is bounded to 1.5x its nominal time (it tur
 ends, even if perception is lost), and no dip starts within 5 cm of ``near_m``. An operator
 command before the calibration is done cancels it.
 
-Limits (README, measured): large gains on planes, wavy and freeform panels; worse on spheres
+Limits (measured, docs/fusion.md): large gains on planes, wavy and freeform panels; worse on spheres
 and convex cylinders, where the commanded axis (the nominal TCP's, off the true one by the
 mount error) lets the hit point slide over a tightly curved surface during the dip, and the
 fit takes the changing true normal for bias.

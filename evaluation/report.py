@@ -229,7 +229,9 @@ def load_human_trials() -> np.ndarray:
         rows = list(csv.DictReader(text.splitlines()))
         return np.array([float(r["time_s"]) for r in rows])
     except (OSError, KeyError, ValueError) as exc:
-        raise ModelError(f"training/data/human_trials.csv is missing or malformed: {exc}") from None
+        raise ModelError(
+            f"evaluation/data/human_trials.csv is missing or malformed: {exc}"
+        ) from None
 
 
 # --- the report --------------------------------------------------------------------------------

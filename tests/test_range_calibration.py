@@ -56,7 +56,7 @@ def _final(policy, seed: int) -> tuple[float, float]:
 def test_on_planes_it_beats_the_plain_controller_within_the_speed_limit():
     """Measured (paper preset, seeds 0-2): final 0.018 / 0.058 / 0.060 deg with it against
     0.126 / 0.251 / 0.117 without, peak speed 0.077 m/s; the randomised preset (where curved
-    kinds can get worse) is in the README."""
+    kinds can get worse) is in docs/fusion.md."""
     for seed in range(3):
         cal = RangeCalibratedPolicy()
         with_cal, peak = _final(cal, seed)

@@ -1,6 +1,6 @@
-"""The C servo loop (inspect_env/_native.c) against the Python servo it mirrors: same commands,
-same physics, same state, to rounding, through ramps, latency, singularities, joint limits and
-halts."""
+"""The C servo loop (inspect_env/robot/_native.c) against the Python servo it mirrors: same
+commands, same physics, same state, to rounding, through ramps, latency, singularities, joint
+limits and halts."""
 
 from __future__ import annotations
 

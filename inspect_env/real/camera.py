@@ -6,7 +6,7 @@ data), the perception result of the same path as in simulation, and the capture 
 
 ``RealSenseCamera``: a pyrealsense2 pipeline with the depth stream at the chosen resolution
 and rate; intrinsics and depth scale are read from the device, every frame goes through
-``perception.estimate_normal_from_realsense``. No device -> ``BridgeError``.
+``inspect_env.perception.estimator.estimate_normal_from_realsense``. No device -> ``BridgeError``.
 
 The twin's simulated D405 (``TwinCamera``) is in ``inspect_env.twin.camera``.
 """

@@ -1,4 +1,4 @@
-"""The C inner loop of the speedL servo (``inspect_env/_native.c``), reached through ctypes.
+"""The C inner loop of the speedL servo (``inspect_env/robot/_native.c``), reached through ctypes.
 
 :class:`NativeServoLoop` runs ``n`` physics steps with the servo cycle between ``mj_step1`` and
 ``mj_step2`` in C: the same algorithm as :meth:`inspect_env.robot.servo.SpeedLServo.update` (the

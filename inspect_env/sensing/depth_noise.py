@@ -122,7 +122,7 @@ def _ideal() -> DepthNoiseConfig:
 
 
 # "d405-no-systematic": the d405 model without the per-episode calibration error, for
-# ablations (what limits the final error: see the README's fusion section).
+# ablations (what limits the final error: see docs/fusion.md).
 NOISE_PRESETS: MappingProxyType[str, DepthNoiseConfig] = MappingProxyType(
     {
         "ideal": _ideal(),

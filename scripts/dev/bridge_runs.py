@@ -1,5 +1,5 @@
 """Repeated bridge runs against the twin, as an operator starts them (``inspect-env bridge``,
-its loop in a watched child process), for the figures in the README's real-arm section.
+its loop in a watched child process), for the figures in docs/real-arm.md.
 
     MUJOCO_GL=egl .venv/bin/python scripts/dev/bridge_runs.py kill --runs 50
     MUJOCO_GL=egl .venv/bin/python scripts/dev/bridge_runs.py load --runs 20 --duration 12 --busy
