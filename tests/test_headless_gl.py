@@ -147,3 +147,15 @@ def test_record_video_without_display_or_mujoco_gl(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     videos = list(tmp_path.glob("*.mp4"))
     assert videos and videos[0].stat().st_size > 1000
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="EGL fallback is Linux-only")
+@pytest.mark.skipif(not CLI.exists(), reason="inspect-env entry point not installed")
+@pytest.mark.skipif(importlib.util.find_spec("imageio") is None, reason="the anchor needs imageio")
+def test_bench_env_anchor_renders_without_display_or_mujoco_gl():
+    argv = [str(CLI), "bench", "env", "--only", "anchor", "--anchor-steps", "2"]
+    done = subprocess.run(
+        argv, env=_bare_env(), capture_output=True, text=True, timeout=240, check=False
+    )
+    assert done.returncode == 0, (done.stdout + done.stderr)[-2000:]
+    assert "Pusher-v5" in done.stdout and "GL egl" in done.stdout
