@@ -32,6 +32,7 @@ import numpy as np
 from gymnasium.envs.registration import EnvSpec
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.scene.scenarios import SCENARIOS, Scenario, get_scenario
 
 INFO_KEYS = ("error_deg", "t_s", "camera_speed_mps", "perception_valid")
@@ -109,7 +110,7 @@ def scenario_spec(
     import inspect_env  # noqa: F401  (registers the ids)
 
     kwargs = _plain(sc.env_kwargs(noise, include_depth=False))
-    base = gym.spec("InspectSurfaceLite-v0")
+    base = gym.spec(LITE_ENV_ID)
     kwargs.update(episode_s=episode_s or sc.duration_s, perception_model=perception_model)
     return dataclasses.replace(base, kwargs={**base.kwargs, **kwargs}, max_episode_steps=None)
 

@@ -41,7 +41,7 @@ def test_dataset_reads_back_with_minari(datasets, monkeypatch):
         assert ep.truncations[-1] and not ep.terminations.any()
         # the reference controller converges: the recorded true error ends under 1 deg
         assert ep.infos["error_deg"][0] > 30 and ep.infos["error_deg"][-1] < 1.0
-    assert ds.spec.env_spec.id == "InspectSurfaceLite-v0"
+    assert ds.spec.env_spec.id == "InspectSurfaceLite-v1"
     assert ds.spec.env_spec.kwargs["perception_model"] == "surrogate"
     assert ds.spec.env_spec.max_episode_steps is None  # make_timed's episode_s cuts episodes
 
@@ -96,7 +96,7 @@ def test_train_bc_writes_a_policy_eval_loads(datasets, tmp_path, monkeypatch):
     assert loss.shape == (3, 3) and loss[-1, 1] < loss[0, 1]  # the fit learns
     rc = read_run_config(out)
     assert rc["behaviour_cloning"]["episodes_train"] == 1
-    assert rc["env_id"] == "InspectSurfaceLite-v0" and rc["policy_io"] == BC_IO.as_dict()
+    assert rc["env_id"] == "InspectSurfaceLite-v1" and rc["policy_io"] == BC_IO.as_dict()
     ds = minari.load_dataset(DATASET)
     ep = next(ds.iterate_episodes())
     policy = resolve_policy(str(out)).make(None, 1 / 30)
