@@ -39,6 +39,7 @@ from inspect_env.real.bridge import (
     BridgeResult,
 )
 from inspect_env.real.env import RealInspectEnv
+from inspect_env.real.operator_input import ProgrammaticOperator
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 from inspect_env.twin import ControllerConfig, RtdeFault, TwinProcess, TwinState
 from inspect_env.twin.camera import TwinCamera
@@ -98,6 +99,7 @@ def _run(
     during: Callable[[TwinProcess, TwinCamera], None] | None = None,
     dry_run: bool = False,
     estimator: str = "raw",
+    operator: Any = None,
 ) -> Run:
     """Twin + bridge on 127.0.0.(30+k); ``during(twin, camera)`` runs in a thread 1 s in."""
     log = io.StringIO()
@@ -111,6 +113,7 @@ def _run(
         env = RealInspectEnv(
             arm,
             camera.start(),
+            operator,
             supervisor=Supervisor(LIMITS),
             dry_run=dry_run,
             estimator=estimator,
@@ -348,6 +351,50 @@ def test_a_stalled_policy_gets_a_speed_stop_within_the_watchdog_period() -> None
     print(f"speedStop {latency * 1e3:.0f} ms after the stall began")
     assert latency < 1.0 / RtdeArmConfig().watchdog_hz
     assert run.final is not None and run.final.is_at_rest(2e-3)
+
+
+class _StallingOperator(ProgrammaticOperator):
+    """Blocks the bridge's own loop (the observation reads the operator) once, at call ``at``,
+    for ``stall_s``: a stall of the bridge process, as a loaded machine gives one."""
+
+    def __init__(self, at: int, stall_s: float) -> None:
+        super().__init__()
+        self.at, self.stall_s, self.k = at, stall_s, 0
+
+    def command(self, now_s: float | None = None) -> np.ndarray:
+        self.k += 1
+        if self.k == self.at:
+            time.sleep(self.stall_s)
+        return super().command(now_s)
+
+
+def test_a_stall_of_the_bridge_itself_is_named_with_its_length_not_blamed_on_the_pendant() -> None:
+    run = _run(27, AdmittancePolicy(), 5.0, operator=_StallingOperator(30, 0.4))
+    message = run.result.message
+    assert run.result.exit_code == EXIT_SAFETY and run.result.reason == "bridge_stalled", message
+    assert "the bridge process stalled for 0.4" in message and "pendant" not in message
+    assert "the controller's RTDE watchdog stopped the program" in message
+    assert "watchdog" in run.stop_reason  # the twin's program was indeed stopped by it
+    stall = next(r for r in run.records if r.get("event") == "stall")
+    assert 0.4 <= stall["gap_s"] < 0.6
+    gaps = [r["gap_s"] for r in _cycles(run.records)]
+    assert max(gaps) == pytest.approx(stall["gap_s"], abs=1e-3)
+    assert sorted(gaps)[-2] < RtdeArmConfig().link_dead_s  # one stall, not a slow loop
+
+
+def test_without_ur_rtde_the_bridge_names_the_extra_to_install(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sys
+
+    from inspect_env.core.errors import BridgeError
+
+    monkeypatch.setitem(sys.modules, "rtde_control", None)  # import raises ImportError
+    with pytest.raises(BridgeError, match=r"pip install 'inspect-env\[real\]'"):
+        RtdeArm(_host(7)).connect()
+    assert bridge_main(["--robot", _host(7), "--in-process", "--camera", "twin"]) == EXIT_REFUSED
+    err = capsys.readouterr().err
+    assert "pip install 'inspect-env[real]'" in err and "No module named" not in err.split("(")[0]
 
 
 def test_a_nan_action_stops_the_arm() -> None:

@@ -70,6 +70,10 @@ class ArmReading:
 class ArmBackend(ABC):
     """The few calls the bridge makes on an arm (see the module docstring)."""
 
+    #: How long the controller runs on without a command before it stops the program [s]
+    #: (None: unknown). The bridge names its own stalls longer than this.
+    watchdog_period_s: float | None = None
+
     @abstractmethod
     def read(self) -> ArmReading:
         """The arm's state now; never blocks."""
@@ -91,18 +95,73 @@ class ArmBackend(ABC):
         """Leave the arm at rest and release the link; bounded in time. Idempotent."""
 
 
-def stale_stamp_reason(
-    receive: Any, last: tuple[float, float], stale_s: float
-) -> tuple[tuple[float, float], str]:
-    """Watch RTDE's timestamp: a link whose data stops advancing for ``stale_s`` is dead even
-    while ``isConnected()`` still says True. Returns the updated (stamp, monotonic time) and ""
-    or the reason."""
-    stamp, now = receive.getTimestamp(), time.monotonic()
-    if stamp != last[0]:
-        return (stamp, now), ""
-    if now - last[1] > stale_s:
-        return last, f"no RTDE data for {now - last[1]:.3f} s"
-    return last, ""
+UR_RTDE_MISSING = (
+    "ur_rtde is not installed (the arm's RTDE client): pip install 'inspect-env[real]' "
+    "(ur-rtde 1.6.x and pyrealsense2)"
+)
+
+
+def import_ur_rtde(*names: str) -> tuple[Any, ...]:
+    """The ur_rtde modules ``names`` (``rtde_control``, ``rtde_receive``); ``BridgeError``
+    naming the extra to install where ur_rtde is missing."""
+    import importlib
+
+    try:
+        return tuple(importlib.import_module(n) for n in names)
+    except ImportError as exc:
+        raise BridgeError(f"{UR_RTDE_MISSING} ({exc})") from exc
+
+
+class RtdeLinkMonitor:
+    """Whether an RTDE link lives, for every arm backend that reads state over RTDE.
+
+    Dead, for good, once ``kill(reason)`` is called, once one of the ``alive`` checks given to
+    :meth:`ok` fails (``isConnected()`` of an interface, a ROS context), or once the receive
+    interface's timestamp stands still for ``dead_after_s``: a link whose data stops
+    advancing is dead even while ``isConnected()`` still says True (a half-open link).
+
+    The stand-still clock only runs while this process is looking: if the previous check is
+    itself older than ``dead_after_s`` (this process stalled, its receive thread with it),
+    the window starts again at this check, so a stall of our own is not called a dead link
+    (the bridge names the stall itself)."""
+
+    def __init__(self, dead_after_s: float) -> None:
+        self.dead_after_s = float(dead_after_s)
+        self.dead_reason = ""
+        self._receive: Any = None
+        self._last = (-1.0, time.monotonic())  # (stamp, monotonic time it last advanced)
+        self._checked_s = time.monotonic()
+
+    def start(self, receive: Any) -> None:
+        """Watch ``receive`` (an ``RTDEReceiveInterface``) from now on."""
+        self._receive = receive
+        now = time.monotonic()
+        self._last, self._checked_s = (receive.getTimestamp(), now), now
+
+    def kill(self, reason: str) -> None:
+        """Declare the link dead (the first reason is kept)."""
+        self.dead_reason = self.dead_reason or reason
+
+    @property
+    def data_age_s(self) -> float:
+        """Since the RTDE timestamp last advanced [s]."""
+        return time.monotonic() - self._last[1]
+
+    def ok(self, *alive: tuple[Callable[[], bool], str]) -> bool:
+        """Check the link now: each ``(check, reason)`` in ``alive``, then the timestamp."""
+        if self.dead_reason:
+            return False
+        for check, reason in alive:
+            if not check():
+                self.kill(reason)
+                return False
+        stamp, now = self._receive.getTimestamp(), time.monotonic()
+        if stamp != self._last[0] or now - self._checked_s > self.dead_after_s:
+            self._last = (stamp, now)
+        elif now - self._last[1] > self.dead_after_s:
+            self.kill(f"no RTDE data for {now - self._last[1]:.3f} s")
+        self._checked_s = now
+        return not self.dead_reason
 
 
 @dataclass(frozen=True)
@@ -218,16 +277,13 @@ class RtdeArm(ArmBackend):
         self.config = config or RtdeArmConfig()
         self._c: Any = None
         self._r: Any = None
-        self.dead_reason = ""
-        self._last_stamp = (-1.0, time.monotonic())
+        self.link = RtdeLinkMonitor(self.config.link_dead_s)
         self._closed = False
         self._watchdog_armed = False
 
     def connect(self) -> RtdeArm:
         """Pre-flight, then both interfaces, TCP set to the camera, watchdog armed."""
-        import rtde_control
-        import rtde_receive
-
+        rtde_control, rtde_receive = import_ur_rtde("rtde_control", "rtde_receive")
         cfg = self.config
         preflight(self.host, cfg.connect_timeout_s)
         self._r = _with_deadline(
@@ -242,8 +298,17 @@ class RtdeArm(ArmBackend):
                 f"RTDE control to {self.host}",
             )
             self._call(lambda: self._c.setTcp(list(cfg.tcp_pose_flange)), "setTcp")
-        self._last_stamp = (self._r.getTimestamp(), time.monotonic())
+        self.link.start(self._r)
         return self
+
+    @property
+    def dead_reason(self) -> str:
+        """Why the link is dead ("" while it lives)."""
+        return self.link.dead_reason
+
+    @property
+    def watchdog_period_s(self) -> float:
+        return 1.0 / self.config.watchdog_hz
 
     def _call(self, fn: Callable[[], Any], what: str) -> Any:
         if self.dead_reason:
@@ -251,22 +316,14 @@ class RtdeArm(ArmBackend):
         try:
             return bounded(fn, self.config.call_timeout_s, what)
         except BridgeError as exc:
-            self.dead_reason = str(exc)
+            self.link.kill(str(exc))
             raise
 
     def _link_ok(self) -> bool:
-        if self.dead_reason:
-            return False
-        if not self._r.isConnected() or (self._c is not None and not self._c.isConnected()):
-            self.dead_reason = "isConnected() is False"
-            return False
-        self._last_stamp, reason = stale_stamp_reason(
-            self._r, self._last_stamp, self.config.link_dead_s
+        r, c = self._r, self._c
+        return self.link.ok(
+            (lambda: r.isConnected() and (c is None or c.isConnected()), "isConnected() is False")
         )
-        if reason:
-            self.dead_reason = reason
-            return False
-        return True
 
     def read(self) -> ArmReading:
         r = self._r
@@ -284,7 +341,7 @@ class RtdeArm(ArmBackend):
             link_ok=ok,
             program_running=running,
             link_detail=self.dead_reason,
-            data_age_s=time.monotonic() - self._last_stamp[1],
+            data_age_s=self.link.data_age_s,
         )
 
     def speed_l_cam(self, twist_cam: ArrayLike, tcp_pose_base: ArrayLike) -> None:
@@ -306,7 +363,7 @@ class RtdeArm(ArmBackend):
         try:
             return fn()
         except RuntimeError as exc:
-            self.dead_reason = f"ur_rtde: {exc}"
+            self.link.kill(f"ur_rtde: {exc}")
             return False
 
     def speed_stop(self) -> bool:
@@ -342,4 +399,4 @@ class RtdeArm(ArmBackend):
             try:  # ur_rtde's disconnect closes the sockets, then sleeps 0.5 s
                 bounded(iface.disconnect, self.config.disconnect_timeout_s, f"{name} disconnect")
             except (BridgeError, RuntimeError) as exc:
-                self.dead_reason = self.dead_reason or str(exc)
+                self.link.kill(str(exc))

@@ -34,6 +34,7 @@ import json
 import queue
 import threading
 import time
+from dataclasses import dataclass
 from typing import IO, Any
 
 import numpy as np
@@ -114,8 +115,42 @@ def check_action(action: Any) -> np.ndarray:
     return a
 
 
+STALL_BLAME_S = 1.0  # a program stop seen this soon after a stall of ours is blamed on it
+DEFAULT_WATCHDOG_S = 0.1  # the UR RTDE watchdog the bridge arms (10 Hz), when the arm says none
+
+
+@dataclass(frozen=True)
+class Stall:
+    """A gap between two of the bridge's own cycles longer than the controller's watchdog
+    period: ``gap_s`` [s] from the start of cycle ``after_cycle`` to the next one, which began at
+    ``ended_s`` (``time.monotonic``); ``cpu_s``: CPU time the process got meanwhile (near 0:
+    descheduled, the machine was busy; near ``gap_s``: our own code ran that long)."""
+
+    gap_s: float
+    after_cycle: int
+    ended_s: float
+    cpu_s: float
+
+    def describe(self, watchdog_s: float) -> str:
+        cause = (
+            f"it had {self.cpu_s:.3f} s of CPU in that time: it waited, or the machine was "
+            "too busy to run it"
+            if self.cpu_s < 0.5 * self.gap_s
+            else f"it computed for {self.cpu_s:.3f} s of it"
+        )
+        return (
+            f"the bridge process stalled for {self.gap_s:.3f} s between cycles "
+            f"{self.after_cycle} and {self.after_cycle + 1} ({cause}; the controller's RTDE "
+            f"watchdog allows {watchdog_s:.2f} s without a command)"
+        )
+
+
 class Bridge:
-    """The loop (module docstring) over ``env`` with ``policy``, logging to ``log``."""
+    """The loop (module docstring) over ``env`` with ``policy``, logging to ``log``.
+
+    Every cycle record carries ``gap_s``, the time since the previous cycle began; a gap longer
+    than the arm's watchdog period is a stall of this process (``Stall``), logged as an
+    ``{"event": "stall"}`` line, and a program stop that follows it is named as such."""
 
     def __init__(
         self,
@@ -128,6 +163,10 @@ class Bridge:
         self._t0 = time.monotonic()
         self.cycles = 0
         self._log_lost = ""
+        self._last_cycle: tuple[float, float] | None = None  # (monotonic, process CPU) [s]
+        self.stall: Stall | None = None  # the last stall longer than the watchdog period
+        self.max_gap_s = 0.0
+        self.watchdog_s = getattr(env.arm, "watchdog_period_s", None) or DEFAULT_WATCHDOG_S
 
     def _write(self, record: dict[str, Any]) -> None:
         if self.log is None:
@@ -203,7 +242,30 @@ class Bridge:
         self._stop("duration reached")
         return self._result(EXIT_OK, f"done: {self.duration_s} s, arm stopped")
 
+    def _gap(self) -> float:
+        """Time since the previous cycle began [s]; notes a stall past the watchdog period."""
+        now, cpu = time.monotonic(), time.process_time()
+        last, self._last_cycle = self._last_cycle, (now, cpu)
+        if last is None:
+            return 0.0
+        gap = now - last[0]
+        self.max_gap_s = max(self.max_gap_s, gap)
+        if gap > self.watchdog_s:
+            self.stall = Stall(gap, self.cycles - 1, now, cpu - last[1])
+            self._write(
+                {
+                    "event": "stall",
+                    "t_s": self._elapsed(),
+                    "mono_s": round(now, 4),
+                    "gap_s": round(gap, 4),
+                    "after_cycle": self.cycles - 1,
+                    "cpu_s": round(cpu - last[1], 4),
+                }
+            )
+        return gap
+
     def _cycle(self, action: Any, policy_s: float, late: int, info: dict[str, Any]) -> Decision:
+        gap = self._gap()
         record = self.env.apply(action, policy_s, late)
         decision: Decision = record.pop("decision")
         self._write(
@@ -211,6 +273,7 @@ class Bridge:
                 "t_s": self._elapsed(),
                 "mono_s": round(time.monotonic(), 4),
                 "cycle": self.cycles,
+                "gap_s": round(gap, 4),
                 **info,
                 **record,
             }
@@ -242,6 +305,16 @@ class Bridge:
                 self._cycle(np.zeros(6), 0.0, 0, {"camera": f"no frame for {waited:.3f} s"})
 
     def _fatal(self, decision: Decision) -> BridgeResult:
+        stall = self.stall
+        if stall is not None and time.monotonic() - stall.ended_s < STALL_BLAME_S:
+            if decision.reasons[0] is Reason.PROGRAM_STOPPED:
+                message = _stall_advice(
+                    f"{stall.describe(self.watchdog_s)}; the controller's "
+                    "RTDE watchdog stopped the program"
+                )
+                return self._result(EXIT_SAFETY, message, Reason.BRIDGE_STALLED.value)
+            message = f"{_advice(decision)} (right after {stall.describe(self.watchdog_s)})"
+            return self._result(EXIT_SAFETY, message, decision.reasons[0].value)
         return self._result(EXIT_SAFETY, _advice(decision), decision.reasons[0].value)
 
     def _stop(self, reason: str) -> None:
@@ -263,6 +336,14 @@ class Bridge:
 
     def _result(self, code: int, message: str, reason: str = "") -> BridgeResult:
         return BridgeResult(code, message, self.cycles, reason)
+
+
+def _stall_advice(what: str) -> str:
+    return (
+        f"stopped: {what}. The robot is fine: start the bridge again, at a higher priority "
+        "(chrt -f 10 or nice -n -10), on isolated cores (taskset), or on a quieter machine "
+        "(docs/deploy.md, Stalls)"
+    )
 
 
 def _advice(decision: Decision) -> str:

@@ -53,9 +53,10 @@ from inspect_env.real.arm import (
     ArmBackend,
     ArmReading,
     F,
+    RtdeLinkMonitor,
     _with_deadline,
     bounded,
-    stale_stamp_reason,
+    import_ur_rtde,
 )
 from inspect_env.robot.kinematics import fk_flange
 
@@ -148,8 +149,7 @@ def twist_about_tip(twist_cam: ArrayLike, p_cam_tip_m: ArrayLike) -> F:
 
 def _default_receive(host: str, timeout_s: float) -> Any:
     """ur_rtde's receive interface, after a socket check of port 30004 with a timeout."""
-    import rtde_receive
-
+    (rtde_receive,) = import_ur_rtde("rtde_receive")
     try:
         socket.create_connection((host, 30004), timeout=timeout_s).close()
     except OSError as exc:
@@ -181,8 +181,7 @@ class MoveItServoArm(ArmBackend):
         self._msg_type: Any = None
         self._owns_context = False
         self._closed = False
-        self.dead_reason = ""
-        self._last_stamp = (-1.0, time.monotonic())
+        self.link = RtdeLinkMonitor(self.config.link_stale_s)
         self._T_flange_tcp = pose_to_T(self.config.active_tcp_flange)
 
     def connect(self) -> MoveItServoArm:
@@ -193,7 +192,7 @@ class MoveItServoArm(ArmBackend):
             cfg.connect_timeout_s,
             f"RTDE receive to {self.host}",
         )
-        self._last_stamp = (self._r.getTimestamp(), time.monotonic())
+        self.link.start(self._r)
         self._check_tcp()
         self._start_node()
         return self
@@ -259,22 +258,17 @@ class MoveItServoArm(ArmBackend):
         lin.x, lin.y, lin.z, ang.x, ang.y, ang.z = (float(v) for v in tw)
         self._pub.publish(msg)
 
+    @property
+    def dead_reason(self) -> str:
+        """Why the link is dead ("" while it lives)."""
+        return self.link.dead_reason
+
     def _link_ok(self) -> bool:
-        if self.dead_reason:
-            return False
-        if self._rclpy is not None and not self._rclpy.ok():
-            self.dead_reason = "the ROS 2 context was shut down"
-            return False
-        if not self._r.isConnected():
-            self.dead_reason = "RTDE isConnected() is False"
-            return False
-        self._last_stamp, reason = stale_stamp_reason(
-            self._r, self._last_stamp, self.config.link_stale_s
+        rclpy = self._rclpy
+        return self.link.ok(
+            (lambda: rclpy is None or rclpy.ok(), "the ROS 2 context was shut down"),
+            (self._r.isConnected, "RTDE isConnected() is False"),
         )
-        if reason:
-            self.dead_reason = reason
-            return False
-        return True
 
     def read(self) -> ArmReading:
         r = self._r
@@ -290,11 +284,17 @@ class MoveItServoArm(ArmBackend):
             safety_mode=int(r.getSafetyMode()),
             link_ok=ok,
             program_running=ok and int(r.getRuntimeState()) == RUNTIME_PLAYING,
+            link_detail=self.dead_reason,
+            data_age_s=self.link.data_age_s,
         )
 
     def speed_l_cam(self, twist_cam: ArrayLike, tcp_pose_base: ArrayLike) -> None:
         # Servo resolves the camera frame itself: tcp_pose_base is not needed to convert.
         self.publish_twist_cam(twist_cam)
+
+    @property
+    def watchdog_period_s(self) -> float:
+        return 0.1  # MoveIt Servo's default incoming_command_timeout [s]
 
     def kick(self) -> None:
         """Nothing to do: Servo's incoming timeout halts the arm if the bridge goes quiet."""
@@ -323,7 +323,7 @@ class MoveItServoArm(ArmBackend):
             try:  # ur_rtde's disconnect closes the socket, then sleeps 0.5 s
                 bounded(self._r.disconnect, self.config.disconnect_timeout_s, "receive disconnect")
             except (BridgeError, RuntimeError) as exc:
-                self.dead_reason = self.dead_reason or str(exc)
+                self.link.kill(str(exc))
 
 
 def make_moveit_arm(host: str, dry_run: bool = False) -> MoveItServoArm:

@@ -67,6 +67,9 @@ class Reason(Enum):
     SPEED_LIMIT = "speed_limit"
     ACCEL_LIMIT = "acceleration_limit"
     CAMERA_LOST = "camera_lost"  # raised by the bridge: no frame within the camera timeout
+    # named by the bridge: its own loop stalled past the controller's watchdog, which then
+    # stopped the program (the supervisor itself sees PROGRAM_STOPPED)
+    BRIDGE_STALLED = "bridge_stalled"
 
 
 _TEXT = {
@@ -87,6 +90,7 @@ _TEXT = {
     Reason.SPEED_LIMIT: "speed limit",
     Reason.ACCEL_LIMIT: "acceleration limit",
     Reason.CAMERA_LOST: "no depth frame from the camera",
+    Reason.BRIDGE_STALLED: "the bridge process stalled",
 }
 
 
