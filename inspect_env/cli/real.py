@@ -2,6 +2,7 @@
 
     inspect-env twin [--host 127.0.0.x] [--scenario NAME] [--seed N] [--fault NAME --fault-at S]
     inspect-env bridge --robot HOST --policy admittance|PATH [--duration S] [--log FILE]
+                       [--record DIR]
                        [--dry-run] [--camera realsense|twin] [--servo rtde|moveit]
                        [--scenario NAME] [--seed N] [--v-max M/S] [--w-max RAD/S]
 
@@ -110,6 +111,13 @@ def _bridge_parser() -> argparse.ArgumentParser:
         "(default: until Ctrl-C)",
     )
     p.add_argument("--log", default=None, help="JSON-lines log file (default: none)")
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="DIR",
+        help="record every cycle (raw depth, intrinsics, RTDE state, command, observation, "
+        "supervisor) into a new directory DIR (inspect_env/real/recording.py, docs/deploy.md)",
+    )
     p.add_argument("--dry-run", action="store_true", help="compute and log, send nothing")
     p.add_argument(
         "--camera",
@@ -226,7 +234,24 @@ def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
         dry_run=args.dry_run,
         estimator=args.estimator,
     )
-    return Bridge(env, policy, log, args.duration)
+    recorder = None
+    if args.record:
+        from inspect_env.real.recording import BridgeRecorder
+
+        scene = {"scenario": args.scenario, "seed": args.seed} if args.camera == "twin" else None
+        meta = {
+            "policy": args.policy,
+            "accel": sup.config.accel_max,
+            "limits": sup.config.__dict__,
+            "scene": scene,
+            "dry_run": args.dry_run,
+        }
+        try:
+            recorder = BridgeRecorder(args.record, env, meta)
+        except BaseException:
+            env.close()
+            raise
+    return Bridge(env, policy, log, args.duration, recorder)
 
 
 def bridge_main(argv: list[str] | None = None) -> int:

@@ -73,6 +73,12 @@ class ArmBackend(ABC):
     #: How long the controller runs on without a command before it stops the program [s]
     #: (None: unknown). The bridge names its own stalls longer than this.
     watchdog_period_s: float | None = None
+    model: str = "UR e-Series"  # what recordings name
+
+    def sample(self) -> tuple[float, F] | None:
+        """``(controller stamp [s], TCP twist in base (6,) [m/s, rad/s])`` now, from any
+        thread, for the recorder's dense samples; None where the backend has none."""
+        return None
 
     @abstractmethod
     def read(self) -> ArmReading:
@@ -309,6 +315,15 @@ class RtdeArm(ArmBackend):
     @property
     def watchdog_period_s(self) -> float:
         return 1.0 / self.config.watchdog_hz
+
+    def sample(self) -> tuple[float, F] | None:
+        r = self._r
+        if r is None or self.dead_reason:
+            return None
+        try:  # ur_rtde's getters lock its robot state: safe beside the control loop
+            return float(r.getTimestamp()), np.array(r.getActualTCPSpeed(), dtype=float)
+        except RuntimeError:
+            return None
 
     def _call(self, fn: Callable[[], Any], what: str) -> Any:
         if self.dead_reason:

@@ -51,6 +51,7 @@ from inspect_env.real.outcome import (  # noqa: F401  (re-exported: the bridge's
     EXIT_SAFETY,
     BridgeResult,
 )
+from inspect_env.real.recording import RecordingError
 from inspect_env.real.supervisor import Decision, Reason, describe
 
 
@@ -158,8 +159,10 @@ class Bridge:
         policy: Any,
         log: IO[str] | None = None,
         duration_s: float | None = None,
+        recorder: Any = None,
     ) -> None:
         self.env, self.policy, self.log, self.duration_s = env, policy, log, duration_s
+        self.recorder = recorder  # a recording.BridgeRecorder (--record DIR), or None
         self._t0 = time.monotonic()
         self.cycles = 0
         self._log_lost = ""
@@ -206,6 +209,8 @@ class Bridge:
             )
         finally:
             self.env.close()
+        if self.recorder is not None:
+            self.recorder.close({"exit_code": result.exit_code, "reason": result.reason})
         self._write(
             {
                 "event": "end",
@@ -233,7 +238,8 @@ class Bridge:
                 check_action(action)
                 first = False
             late = late + 1 if policy_s > cfg.policy_deadline_s else 0
-            decision = self._cycle(np.zeros(6) if action is None else action, policy_s, late, info)
+            action = np.zeros(6) if action is None else action
+            decision = self._cycle(action, policy_s, late, info, obs)
             if decision.fatal:
                 return self._fatal(decision)
             obs, info = self._next_observation()
@@ -264,20 +270,26 @@ class Bridge:
             )
         return gap
 
-    def _cycle(self, action: Any, policy_s: float, late: int, info: dict[str, Any]) -> Decision:
+    def _cycle(
+        self, action: Any, policy_s: float, late: int, info: dict[str, Any], obs: Any = None
+    ) -> Decision:
         gap = self._gap()
         record = self.env.apply(action, policy_s, late)
         decision: Decision = record.pop("decision")
-        self._write(
-            {
-                "t_s": self._elapsed(),
-                "mono_s": round(time.monotonic(), 4),
-                "cycle": self.cycles,
-                "gap_s": round(gap, 4),
-                **info,
-                **record,
-            }
-        )
+        line = {
+            "t_s": self._elapsed(),
+            "mono_s": round(time.monotonic(), 4),
+            "cycle": self.cycles,
+            "gap_s": round(gap, 4),
+            **info,
+            **record,
+        }
+        self._write(line)
+        if self.recorder is not None and obs is not None:
+            try:
+                self.recorder.cycle(line, obs, self.env)
+            except RecordingError as exc:  # no run without its record
+                raise BridgeError(str(exc)) from exc
         self.cycles += 1
         if self._log_lost:  # no run without its record
             raise BridgeError(self._log_lost)
@@ -302,7 +314,8 @@ class Bridge:
                         np.zeros(6), True, True, (Reason.CAMERA_LOST,), "fatal", detail
                     )
                     return None, {"decision": fatal}
-                self._cycle(np.zeros(6), 0.0, 0, {"camera": f"no frame for {waited:.3f} s"})
+                info = {"camera": f"no frame for {waited:.3f} s"}
+                self._cycle(np.zeros(6), 0.0, 0, info, self.env.last_observation())
 
     def _fatal(self, decision: Decision) -> BridgeResult:
         stall = self.stall

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.core.config import require
+from inspect_env.core.constants import D405_DEPTH_UNIT_M
 from inspect_env.core.errors import BridgeError
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import (
@@ -37,12 +38,14 @@ F = NDArray[np.float64]
 class DepthFrame:
     """One frame: ``depth_m`` (H, W) float32 planar z [m]; ``estimate`` in the cam frame;
     ``stamp_s`` capture time (``time.monotonic``); ``truth`` ground truth (twin only: an
-    ``inspect_env.scene.truth.AxisTruth``)."""
+    ``inspect_env.scene.truth.AxisTruth``); ``depth_raw`` the frame as the camera gave it
+    (uint16 units of the camera's ``depth_scale``; None where the camera is simulated)."""
 
     depth_m: NDArray[np.float32]
     estimate: NormalEstimate
     stamp_s: float
     truth: Any = None
+    depth_raw: NDArray[np.uint16] | None = None
 
 
 class FrameTimeout(BridgeError):
@@ -50,10 +53,13 @@ class FrameTimeout(BridgeError):
 
 
 class CameraBackend(ABC):
-    """A depth camera at a fixed rate: ``fps`` [1/s], ``intrinsics`` of ``depth_m``."""
+    """A depth camera at a fixed rate: ``fps`` [1/s], ``intrinsics`` of ``depth_m``,
+    ``depth_scale`` [m per raw unit], ``model`` (what recordings name)."""
 
     fps: int
     intrinsics: Intrinsics
+    depth_scale: float = D405_DEPTH_UNIT_M
+    model: str = "D405"
 
     @abstractmethod
     def start(self) -> CameraBackend:
@@ -134,7 +140,7 @@ class RealSenseCamera(CameraBackend):
             raw, self.depth_scale, self.intrinsics, self.perception
         )
         depth_m = raw.astype(np.float32) * np.float32(self.depth_scale)
-        return DepthFrame(depth_m, est, time.monotonic())
+        return DepthFrame(depth_m, est, time.monotonic(), depth_raw=raw)
 
     def close(self) -> None:
         if self._pipe is not None:

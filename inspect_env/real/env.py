@@ -75,6 +75,7 @@ class RealInspectEnv(gym.Env):
         self.ctrl_dt_s = 1.0 / camera.fps
         self._frame: DepthFrame | None = None
         self._reading: ArmReading | None = None
+        self.read_s = 0.0  # when the arm was read for the last observation (monotonic) [s]
         self._prev_action = np.zeros(6)
         self._operator_cmd = np.zeros(6)
         self._stopped = True
@@ -91,7 +92,7 @@ class RealInspectEnv(gym.Env):
         """Wait for the next frame (``FrameTimeout`` after ``timeout_s``), read the arm."""
         self._frame = self.camera.frame(timeout_s)
         self._reading = self.arm.read()
-        read_at = time.monotonic()
+        read_at = self.read_s = time.monotonic()
         self._operator_cmd = self.operator.command()
         self._estimate = self._frame.estimate
         if self._fusion is not None:
@@ -102,6 +103,16 @@ class RealInspectEnv(gym.Env):
             fused = self._fusion.update(self._frame.estimate, T_cap, self._frame.stamp_s)
             self._estimate = fused.in_camera(T_now, read_at)
         return self._last_obs()
+
+    @property
+    def frame(self) -> DepthFrame | None:
+        """The frame of the last observation."""
+        return self._frame
+
+    @property
+    def reading(self) -> ArmReading | None:
+        """The arm state of the last observation (read right after its frame)."""
+        return self._reading
 
     def cycle_info(self) -> dict[str, Any]:
         f, r, est = self._frame, self._reading, self._estimate
@@ -212,6 +223,10 @@ class RealInspectEnv(gym.Env):
             return self._last_obs(), 0.0, True, False, {**self.cycle_info(), **record}
         obs = self.observe()
         return obs, 0.0, False, False, {**self.cycle_info(), **record}
+
+    def last_observation(self) -> dict[str, NDArray]:
+        """The observation last returned (built again from the same frame and reading)."""
+        return self._last_obs()
 
     def _last_obs(self) -> dict[str, NDArray]:
         f, r, est = self._frame, self._reading, self._estimate

@@ -37,6 +37,8 @@ class TwinCamera(CameraBackend):
     whole image (EGL) instead of ray-casting only the perception ROI (the image-free env's path).
     """
 
+    model = "D405 (twin)"
+
     def __init__(
         self, scene: Any, q_source: Callable[[], F], fps: int = 30, full_frame: bool = False
     ) -> None:
