@@ -17,6 +17,7 @@ Commands:
   train     train a residual policy with stable-baselines3
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
+  calibrate fit the sim's servo or depth error model to a recorded run (calib.yml)
   bench     benchmarks: controller, perception, env
 
 inspect-env COMMAND --help describes each."""
@@ -113,6 +114,12 @@ def _bridge(argv: list[str]) -> int:
     return int(bridge_main(argv) or 0)
 
 
+def _calibrate(argv: list[str]) -> int:
+    from inspect_env.cli.calibrate import main as run
+
+    return run(argv)
+
+
 def _twin(argv: list[str]) -> int:
     from inspect_env.cli.real import twin_main
 
@@ -127,6 +134,7 @@ COMMANDS = {
     "train": _train,
     "bridge": _bridge,
     "twin": _twin,
+    "calibrate": _calibrate,
     "bench": _bench,
 }
 

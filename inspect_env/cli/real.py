@@ -52,6 +52,10 @@ DURATION_CEILING_S = 3600.0  # omit --duration to run until Ctrl-C
 def load_policy(spec: str, ctrl_dt_s: float) -> tuple[Any, bool]:
     """``(policy, needs_depth)`` for any spec ``inspect-env eval`` accepts
     (``inspect_env.training.policies.resolve_policy``), on the default controller."""
+    if spec == "excitation":  # bridge only: identifies the arm (inspect-env calibrate servo)
+        from inspect_env.real.excitation import ExcitationPolicy
+
+        return ExcitationPolicy(ctrl_dt_s), False
     from inspect_env.training.policies import resolve_policy
 
     resolved = resolve_policy(spec)
@@ -101,6 +105,8 @@ def _bridge_parser() -> argparse.ArgumentParser:
         "--policy",
         default="admittance",
         help="admittance | admittance-rangecal (experimental) | admittance-curvature (scanning) "
+        "| excitation (small PRBS twists per axis, 33 s: record them for `inspect-env calibrate "
+        "servo`) "
         "| model.zip (loading one runs pickled code: only files you trust) | module:attr",
     )
     p.add_argument(
@@ -355,6 +361,12 @@ def _twin_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fault-at", type=float, default=5.0, help="seconds after the start (default 5)"
     )
+    servo = p.add_argument_group("the arm the twin plays (default: the scenario's nominal servo)")
+    servo.add_argument("--servo-latency-s", type=float, default=None, help="speedL dead time [s]")
+    servo.add_argument("--servo-gain", type=float, default=None, help="executed / commanded twist")
+    servo.add_argument(
+        "--servo-time-constant-s", type=float, default=None, help="first-order lag [s]"
+    )
     return p
 
 
@@ -375,7 +387,13 @@ def twin_main(argv: list[str] | None = None) -> int:
         )
         return EXIT_REFUSED
     try:
-        scene = TwinSceneConfig(args.scenario, args.seed)
+        scene = TwinSceneConfig(
+            args.scenario,
+            args.seed,
+            servo_latency_s=args.servo_latency_s,
+            servo_gain=args.servo_gain,
+            servo_time_constant_s=args.servo_time_constant_s,
+        )
         controller = ControllerConfig(serial_number=twin_serial(scene))
         server = TwinServer(MujocoTwinBackend(scene), args.host, controller_config=controller)
         server.start()

@@ -117,13 +117,17 @@ def check_action(action: Any) -> np.ndarray:
 
 
 STALL_BLAME_S = 1.0  # a program stop seen this soon after a stall of ours is blamed on it
+# A gap this close to the watchdog period is a stall: the controller measures the gap on its
+# own clock, after transport, so a 0.100 s gap of ours tripped the twin's 0.1 s watchdog
+# (measured); the longest gap the loop makes on purpose is a frame timeout, 2 frame periods.
+STALL_FRACTION = 0.75
 DEFAULT_WATCHDOG_S = 0.1  # the UR RTDE watchdog the bridge arms (10 Hz), when the arm says none
 
 
 @dataclass(frozen=True)
 class Stall:
-    """A gap between two of the bridge's own cycles longer than the controller's watchdog
-    period: ``gap_s`` [s] from the start of cycle ``after_cycle`` to the next one, which began at
+    """A gap between two of the bridge's own cycles longer than ``STALL_FRACTION`` of the
+    controller's watchdog period: ``gap_s`` [s] from the start of cycle ``after_cycle`` to the next one, which began at
     ``ended_s`` (``time.monotonic``); ``cpu_s``: CPU time the process got meanwhile (near 0:
     descheduled, the machine was busy; near ``gap_s``: our own code ran that long)."""
 
@@ -149,8 +153,8 @@ class Stall:
 class Bridge:
     """The loop (module docstring) over ``env`` with ``policy``, logging to ``log``.
 
-    Every cycle record carries ``gap_s``, the time since the previous cycle began; a gap longer
-    than the arm's watchdog period is a stall of this process (``Stall``), logged as an
+    Every cycle record carries ``gap_s``, the time since the previous cycle began; a gap near
+    the arm's watchdog period (``STALL_FRACTION``) is a stall of this process (``Stall``), logged as an
     ``{"event": "stall"}`` line, and a program stop that follows it is named as such."""
 
     def __init__(
@@ -256,7 +260,7 @@ class Bridge:
             return 0.0
         gap = now - last[0]
         self.max_gap_s = max(self.max_gap_s, gap)
-        if gap > self.watchdog_s:
+        if gap > STALL_FRACTION * self.watchdog_s:
             self.stall = Stall(gap, self.cycles - 1, now, cpu - last[1])
             self._write(
                 {

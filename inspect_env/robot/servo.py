@@ -57,6 +57,9 @@ class ServoConfig:
     cond_stop: float = 150.0  # condition number where motion toward singularity stops
     latency_s: float = 0.0  # delay of commands before they take effect (randomised in env)
     velocity_gain: float = 1.0  # executed / commanded twist (tracking gain, randomised in env)
+    # First-order lag of the executed twist [s] (0: none): what ``inspect-env calibrate servo``
+    # fits beside latency and gain. Above 0 the servo runs in Python (the C loop has no lag).
+    time_constant_s: float = 0.0
     # The Jacobian, its SVD and the scale factors are refreshed every ``ik_period_steps`` physics
     # steps (1 = every 2 ms, as the UR controller); in between, the cached damped pseudo-inverse
     # maps the (still ramping) twist to joint speeds. 4 steps = 8 ms moves the camera < 1 mm at
@@ -70,6 +73,10 @@ class ServoConfig:
         require(self.joint_accel_limit_radps2 > 0, "joint_accel_limit_radps2 must be > 0")
         require(0 < self.cond_slowdown < self.cond_stop, "need 0 < cond_slowdown < cond_stop")
         require(self.latency_s >= 0, f"latency_s must be >= 0, got {self.latency_s}")
+        require(
+            0 <= self.time_constant_s <= 1,
+            f"time_constant_s must be in [0, 1] s, got {self.time_constant_s}",
+        )
         require(
             0 < self.velocity_gain <= 2,
             f"velocity_gain must be in (0, 2], got {self.velocity_gain}",
@@ -119,6 +126,7 @@ class SpeedLServo:
         self.last_cond = 0.0
         self.last_qd = np.zeros(6)
         self._qd_goal = np.zeros(6)
+        self._lagged = np.zeros(6)
 
     def set_tcp(self, T_flange_tcp: ArrayLike) -> None:
         """Set the active TCP as a pose in the flange (tool0) frame, like UR's ``setTcp``."""
@@ -148,6 +156,7 @@ class SpeedLServo:
         self._settled = True
         self.last_qd = np.zeros(6)
         self._qd_goal = np.zeros(6)
+        self._lagged = np.zeros(6)
         self.data.ctrl[self._ctrl_ids] = 0.0
 
     @property
@@ -176,8 +185,16 @@ class SpeedLServo:
             self._refresh_inverse()
             changed = True
         self._cycle += 1
+        tau = self.config.time_constant_s
+        if tau > 0:  # first-order lag: exact discretisation over one step
+            target = self._executed * self.config.velocity_gain
+            if (self._lagged != target).any():
+                self._lagged += (target - self._lagged) * (1.0 - np.exp(-self._dt / tau))
+                if np.max(np.abs(target - self._lagged)) < 1e-12:
+                    self._lagged = target.copy()
+                changed = True
         if changed:  # a settled twist between Jacobian refreshes keeps the same joint speeds
-            twist = self._executed * self.config.velocity_gain
+            twist = self._lagged if tau > 0 else self._executed * self.config.velocity_gain
             qd = self._inverse @ twist if np.any(twist) else np.zeros(6)
             self._qd_goal = qd * self._limit_scale(qd)
         if (self.last_qd != self._qd_goal).any():
@@ -201,13 +218,13 @@ class SpeedLServo:
     @property
     def native(self) -> bool:
         """True if :meth:`run` uses the C loop (``inspect_env.robot.native``)."""
-        return self._native is not None
+        return self._native is not None and self.config.time_constant_s == 0
 
     def run(self, n_steps: int) -> bool:
         """Run ``n_steps`` physics steps with this servo in the C loop (``mj_step1``, the cycle
         of :meth:`update`, ``mj_step2``); False, and nothing done, if it is not available."""
         loop = self._native
-        if loop is None:
+        if loop is None or not self.native:
             return False
         dparams, queue = self.native_begin()
         self.native_end(loop.run(dparams, self.config.ik_period_steps, queue, n_steps))
@@ -277,6 +294,8 @@ class SpeedLServo:
         as it is (no command due, twist settled, joint speeds at their goal, no Jacobian
         refresh): those cycles can run as one ``mj_step(nstep)`` (see :meth:`skip`)."""
         if not self._settled or not np.array_equal(self.last_qd, self._qd_goal):
+            return 0
+        if self.config.time_constant_s > 0:
             return 0
         period = self.config.ik_period_steps
         n = min(limit, (-self._cycle) % period)  # cycles before the next refresh

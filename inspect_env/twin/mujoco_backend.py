@@ -16,7 +16,7 @@ run with ``ControllerConfig(serial_number=twin_serial(config))`` lets it check t
 from __future__ import annotations
 
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -26,6 +26,7 @@ from inspect_env.core.errors import ActionError
 from inspect_env.core.frames import pose_to_T
 from inspect_env.core.vectors import finite_vector
 from inspect_env.envs.env import InspectSurfaceEnv
+from inspect_env.robot.servo import ServoConfig
 from inspect_env.twin.backend import SafetyMode, TwinBackend, TwinState, positive
 
 
@@ -37,6 +38,11 @@ class TwinSceneConfig:
     seed: int = 0
     noise: str = "d405"
     protective_stop_decel: float = 20.0  # [m/s^2, rad/s^2]
+    # The arm the twin plays (None: the scenario's episode values): speedL dead time [s],
+    # tracking gain, first-order time constant [s] (``ServoConfig``), e.g. from a calibration.
+    servo_latency_s: float | None = None
+    servo_gain: float | None = None
+    servo_time_constant_s: float | None = None
 
     def __post_init__(self) -> None:
         from inspect_env.scene.scenarios import SCENARIOS
@@ -56,6 +62,16 @@ def twin_serial(config: TwinSceneConfig) -> str:
     return f"2018{crc % 10**7:07d}"
 
 
+def twin_servo_config(base: ServoConfig, config: TwinSceneConfig) -> ServoConfig:
+    """``base`` with the servo values ``config`` sets (range-checked by ``ServoConfig``)."""
+    values = {
+        "latency_s": config.servo_latency_s,
+        "velocity_gain": config.servo_gain,
+        "time_constant_s": config.servo_time_constant_s,
+    }
+    return replace(base, **{k: float(v) for k, v in values.items() if v is not None})
+
+
 def twin_scene(config: TwinSceneConfig) -> InspectSurfaceEnv:
     """The image-free simulated env of ``config.scenario``, reset with ``config.seed``."""
     from inspect_env.scene.scenarios import get_scenario
@@ -73,6 +89,7 @@ class MujocoTwinBackend(TwinBackend):
         self.config = config or TwinSceneConfig()
         self.env = twin_scene(self.config)
         self.sim = self.env.sim
+        self.sim.servo.config = twin_servo_config(self.sim.servo.config, self.config)
         self._n_per_s = 1.0 / self.sim.sim_dt
         self._surface_geoms = frozenset(self.env.scene.geoms.values())
         self._tcp_offset = np.concatenate([self.sim.servo.T_flange_tcp[:3, 3], np.zeros(3)])
