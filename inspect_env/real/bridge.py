@@ -127,9 +127,10 @@ DEFAULT_WATCHDOG_S = 0.1  # the UR RTDE watchdog the bridge arms (10 Hz), when t
 @dataclass(frozen=True)
 class Stall:
     """A gap between two of the bridge's own cycles longer than ``STALL_FRACTION`` of the
-    controller's watchdog period: ``gap_s`` [s] from the start of cycle ``after_cycle`` to the next one, which began at
-    ``ended_s`` (``time.monotonic``); ``cpu_s``: CPU time the process got meanwhile (near 0:
-    descheduled, the machine was busy; near ``gap_s``: our own code ran that long)."""
+    controller's watchdog period: ``gap_s`` [s] from the start of cycle ``after_cycle`` to the
+    next one, which began at ``ended_s`` (``time.monotonic``); ``cpu_s``: CPU time the process
+    got meanwhile (near 0: descheduled, the machine was busy; near ``gap_s``: our own code ran
+    that long)."""
 
     gap_s: float
     after_cycle: int
@@ -154,8 +155,9 @@ class Bridge:
     """The loop (module docstring) over ``env`` with ``policy``, logging to ``log``.
 
     Every cycle record carries ``gap_s``, the time since the previous cycle began; a gap near
-    the arm's watchdog period (``STALL_FRACTION``) is a stall of this process (``Stall``), logged as an
-    ``{"event": "stall"}`` line, and a program stop that follows it is named as such."""
+    the arm's watchdog period (``STALL_FRACTION``) is a stall of this process (``Stall``),
+    logged as an ``{"event": "stall"}`` line, and a program stop that follows it is named as
+    such."""
 
     def __init__(
         self,
