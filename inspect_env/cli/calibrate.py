@@ -71,6 +71,7 @@ def _depth(args: argparse.Namespace) -> dict[str, Any]:
 
     stages = load_frames(args.source, parse_distances(args.distances))
     result = fit_depth(stages)
+    result["source"] = str(args.source)
     print(f"depth error model from {result['source']}:")
     for k, v in result["terms"].items():
         print(f"  {k} = {v:.6g}")

@@ -353,3 +353,21 @@ def _holes(z, tab: _Tables, c: DepthNoiseConfig, rng) -> None:
         field = tab.tex.field(rng)
         field *= tab.tex_inv_std
         z[field > NormalDist().inv_cdf(1.0 - frac)] = 0.0
+
+
+def correlated_weights(
+    intrinsics: Intrinsics, config: DepthNoiseConfig
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """The correlated term's bilinear weights: ``(Wy (H, ny), Wx (W, nx))`` with the field
+    ``Wy @ nodes @ Wx.T`` for i.i.d. N(0, 1) nodes (what ``inspect-env calibrate depth`` needs
+    to invert the term's variance over a block of pixels)."""
+    grid = _tables(intrinsics, config.correlated_length_px, config.low_texture_length_px).corr
+
+    def dense(taps: _Taps, n_nodes: int) -> NDArray[np.float32]:
+        W = np.zeros((taps.j.size, n_nodes), dtype=np.float32)
+        rows = np.arange(taps.j.size)
+        W[rows, taps.j] = taps.w0
+        W[rows, taps.j + 1] += taps.w1
+        return W
+
+    return dense(grid.y, grid.shape[0]), dense(grid.x, grid.shape[1])
