@@ -367,6 +367,13 @@ def _twin_parser() -> argparse.ArgumentParser:
     servo.add_argument(
         "--servo-time-constant-s", type=float, default=None, help="first-order lag [s]"
     )
+    servo.add_argument(
+        "--calibration",
+        default=None,
+        metavar="FILE",
+        help="play the servo of this calibration file (inspect-env calibrate ... --out FILE); "
+        "the --servo-* flags override it",
+    )
     return p
 
 
@@ -393,6 +400,7 @@ def twin_main(argv: list[str] | None = None) -> int:
             servo_latency_s=args.servo_latency_s,
             servo_gain=args.servo_gain,
             servo_time_constant_s=args.servo_time_constant_s,
+            calibration=args.calibration,
         )
         controller = ControllerConfig(serial_number=twin_serial(scene))
         server = TwinServer(MujocoTwinBackend(scene), args.host, controller_config=controller)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -104,7 +105,14 @@ class EnvConfig:
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
 
+    # --- calibration (issue 25; inspect_env.calibration.file) --------------------------------
+    # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
+    # episode's servo latency / gain draws (and adds its time constant), its depth terms go on
+    # top of the noise preset. None: the scenario's own distributions.
+    calibration: str | None = None
+
     def __post_init__(self) -> None:
+        _check_calibration(self.calibration)
         require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
         for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
             _require_range(name, getattr(self, name))
@@ -209,6 +217,17 @@ class EnvConfig:
         if self.perception_model == "surrogate":
             return "surrogate"
         return "raycast" if self.uses_raycast else "render"
+
+
+def _check_calibration(path: Any) -> None:
+    """``calibration`` must be None or a readable calibration file (``ConfigError`` says why)."""
+    if path is None:
+        return
+    if not isinstance(path, str | os.PathLike):
+        raise ConfigError(f"calibration must be a file path, got {path!r}")
+    from inspect_env.calibration.file import load_calibration
+
+    load_calibration(path)
 
 
 def paper_overrides() -> dict[str, Any]:

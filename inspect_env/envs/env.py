@@ -84,6 +84,34 @@ def _config(
     return config
 
 
+def _load_calibration(path: str | None) -> Any:
+    """The ``calibration`` file as the env uses it (``inspect_env.calibration.file``), or None."""
+    if path is None:
+        return None
+    from inspect_env.calibration.file import load_calibration
+
+    return load_calibration(path)
+
+
+def _calibrated(episode: Episode, calibration: Any) -> Episode:
+    """``episode`` with the calibration's servo values and depth terms (the draws are kept, so
+    the rest of the episode is the one its seed gives)."""
+    if calibration is None:
+        return episode
+    servo = calibration.servo_overrides
+    return replace(
+        episode,
+        noise=calibration.noise(episode.noise),
+        servo_latency_s=servo.get("latency_s", episode.servo_latency_s),
+        servo_gain=servo.get("velocity_gain", episode.servo_gain),
+    )
+
+
+def _calibrated_lag(calibration: Any) -> dict[str, float]:
+    tau = None if calibration is None else calibration.servo_overrides.get("time_constant_s")
+    return {} if tau is None else {"time_constant_s": tau}
+
+
 class InspectSurfaceEnv(gym.Env):
     """Gymnasium env of surface alignment; see the module docstring for spaces and timing."""
 
@@ -100,6 +128,7 @@ class InspectSurfaceEnv(gym.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None")
         self.cfg = _config(preset, include_depth, config, options)
+        self.calibration = _load_calibration(self.cfg.calibration)
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": self.cfg.ctrl_hz}
         self.intrinsics = Intrinsics.d405(*self.cfg.resolution)
@@ -145,7 +174,7 @@ class InspectSurfaceEnv(gym.Env):
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
         for _ in range(MAX_RESET_TRIES):
-            episode = sample_episode(self.cfg, self.np_random)
+            episode = _calibrated(sample_episode(self.cfg, self.np_random), self.calibration)
             if self._start(episode):
                 break
         else:
@@ -168,6 +197,8 @@ class InspectSurfaceEnv(gym.Env):
         self._frames: deque[Frame] = deque([first] * n, maxlen=n)
         info = self._info()
         info["initial_error_deg"] = episode.initial_error_deg
+        if self.calibration is not None:  # which calibration this episode ran with
+            info["calibration"] = self.calibration.record()
         return self._observation(), info
 
     def _start(self, ep: Episode) -> bool:
@@ -179,6 +210,7 @@ class InspectSurfaceEnv(gym.Env):
             acceleration=self.cfg.servo_acceleration,
             latency_s=ep.servo_latency_s,
             velocity_gain=ep.servo_gain,
+            **_calibrated_lag(self.calibration),
         )
         idx = self.sim.idx
         q, ok = solve_ik(

@@ -43,6 +43,7 @@ class TwinSceneConfig:
     servo_latency_s: float | None = None
     servo_gain: float | None = None
     servo_time_constant_s: float | None = None
+    calibration: str | None = None  # a calibration file: the env's (servo; the flags win)
 
     def __post_init__(self) -> None:
         from inspect_env.scene.scenarios import SCENARIOS
@@ -77,7 +78,10 @@ def twin_scene(config: TwinSceneConfig) -> InspectSurfaceEnv:
     from inspect_env.scene.scenarios import get_scenario
 
     scenario = get_scenario(config.scenario)
-    env = InspectSurfaceEnv(**scenario.env_kwargs(config.noise, include_depth=False))
+    kwargs = scenario.env_kwargs(config.noise, include_depth=False)
+    if config.calibration is not None:
+        kwargs["calibration"] = config.calibration
+    env = InspectSurfaceEnv(**kwargs)
     env.reset(seed=config.seed)
     return env
 
