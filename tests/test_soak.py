@@ -1,0 +1,89 @@
+"""Soak: the bridge on the twin for minutes at 30 Hz with a scanning operator, recording.
+
+``INSPECT_ENV_SOAK_S`` sets the length (default 180 s; the issue's long run is 1800 s). Checks:
+no safety stop, the resident memory of the bridge's process grows by less than 10 MB after
+the first 30 s, the control period's p99 is within 20 % of 1/30 s, and the recording holds
+every cycle the log holds.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SOAK_S = float(os.environ.get("INSPECT_ENV_SOAK_S", "180"))
+
+
+def _rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+@pytest.mark.slow
+@pytest.mark.twin
+@pytest.mark.timeout(int(SOAK_S) + 120)
+def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_path: Path) -> None:
+    pytest.importorskip("rtde_control")
+    from inspect_env.controllers.policy import AdmittancePolicy
+    from inspect_env.real.arm import RtdeArm
+    from inspect_env.real.bridge import EXIT_OK, Bridge
+    from inspect_env.real.env import RealInspectEnv
+    from inspect_env.real.operator_input import ScanningOperator
+    from inspect_env.real.recording import BridgeRecorder, read_recording
+    from inspect_env.scene.operators import OperatorConfig
+    from inspect_env.twin import ControllerConfig, TwinProcess
+    from inspect_env.twin.camera import TwinCamera
+    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, TwinSceneConfig, twin_serial
+
+    scene, host = TwinSceneConfig("human-30", seed=3), "127.0.0.66"
+    factory = functools.partial(MujocoTwinBackend, scene)
+    controller = ControllerConfig(serial_number=twin_serial(scene))
+    rss: list[tuple[float, float]] = []
+    done = threading.Event()
+
+    def sample_memory() -> None:
+        t0 = time.monotonic()
+        while not done.wait(1.0):
+            rss.append((time.monotonic() - t0, _rss_mb()))
+
+    log = io.StringIO()
+    with TwinProcess(host=host, backend_factory=factory, controller_config=controller):
+        arm = RtdeArm(host).connect()
+        camera = TwinCamera(scene, lambda: arm.read().q).start()
+        operator = ScanningOperator(OperatorConfig(kind="scan", speed_mps=0.02), seed=3)
+        env = RealInspectEnv(arm, camera, operator)
+        recorder = BridgeRecorder(tmp_path / "rec", env, {"accel": 1.0})
+        threading.Thread(target=sample_memory, daemon=True).start()
+        result = Bridge(env, AdmittancePolicy(), log, SOAK_S, recorder).run()
+        done.set()
+    assert result.exit_code == EXIT_OK, result.message
+    records = [json.loads(x) for x in log.getvalue().splitlines()]
+    cycles = [r for r in records if "cycle" in r]
+    period = np.diff([r["mono_s"] for r in cycles])
+    settled = [m for t, m in rss if t >= 30.0]
+    growth = max(settled) - settled[0]
+    rec = read_recording(tmp_path / "rec")
+    stops = [r for r in cycles if r["safety"]["state"] in ("stop", "fatal")]
+    print(
+        f"soak {SOAK_S:.0f} s: {len(cycles)} cycles, period median {np.median(period) * 1e3:.1f} "
+        f"ms p99 {np.percentile(period, 99) * 1e3:.1f} ms max {period.max() * 1e3:.1f} ms, "
+        f"stalls {sum(r.get('event') == 'stall' for r in records)}, RSS {settled[0]:.1f} -> "
+        f"{max(settled):.1f} MB (+{growth:.1f}), recording {len(rec)} cycles "
+        f"{rec.end['bytes'] / 1e6:.1f} MB, write p99 {rec.end['write_ms_p99']} ms, "
+        f"dropped {rec.end['dropped']}"
+    )
+    assert not stops
+    assert growth < 10.0
+    assert np.percentile(period, 99) <= 1.2 / 30
+    assert rec.complete and len(rec) == len(cycles) and rec.end["dropped"] == 0
