@@ -84,7 +84,8 @@ def depth_to_raw(depth_m: NDArray[np.floating], depth_scale: float) -> NDArray[n
 def encode_record(record: dict[str, Any], depth_raw: NDArray[np.uint16]) -> bytes:
     """One framed record (module docstring) of ``record`` (JSON-able) and the raw frame."""
     text = json.dumps(record, default=_jsonable).encode()
-    body = b"".join((_U32.pack(len(text)), text, np.ascontiguousarray(depth_raw, "<u2").data))
+    planes = np.ascontiguousarray(depth_raw, "<u2").view(np.uint8).reshape(-1, 2).T
+    body = b"".join((_U32.pack(len(text)), text, np.ascontiguousarray(planes).data))
     payload = zlib.compress(body, 1)
     return _HEAD.pack(MAGIC, len(payload), zlib.crc32(payload)) + payload
 
@@ -288,12 +289,13 @@ def read_recording(directory: str | Path, camera_model: str | None = None) -> Re
     cycles, end_offset = [], 0
     for record, raw, offset in iter_records(stream):
         end_offset = offset
-        depth = np.frombuffer(raw, dtype="<u2")
-        if depth.size != shape[0] * shape[1]:
+        if len(raw) != 2 * shape[0] * shape[1]:
             raise RecordingError(
-                f"{stream}: cycle {record.get('cycle')} holds {depth.size} depth pixels, "
+                f"{stream}: cycle {record.get('cycle')} holds {len(raw) // 2} depth pixels, "
                 f"the camera's {shape[1]}x{shape[0]} frame has {shape[0] * shape[1]}"
             )
+        planes = np.frombuffer(raw, dtype=np.uint8).reshape(2, -1)
+        depth = np.ascontiguousarray(planes.T).view("<u2").reshape(-1)
         cycles.append(Cycle(record, depth.reshape(shape)))
     if not cycles:
         raise RecordingError(f"{d} holds no complete cycle (empty or cut before the first)")
