@@ -168,21 +168,9 @@ def _speed_l_times(records: list[dict]) -> list[float]:
 
 
 def _sim_convergence_s(duration_s: float) -> float:
-    from inspect_env.envs.env import InspectSurfaceEnv
-    from inspect_env.envs.metrics import convergence_time_s
-    from inspect_env.scene.scenarios import get_scenario
+    from inspect_env.calibration.evaluate import sim_convergence_s
 
-    env = InspectSurfaceEnv(**get_scenario(SCENE.scenario).env_kwargs(SCENE.noise, False))
-    obs, info = env.reset(seed=SCENE.seed)
-    policy = AdmittancePolicy()
-    policy.reset()
-    t, e = [info["t_s"]], [info["error_deg"]]
-    for _ in range(int(duration_s * 30)):
-        obs, _, _, _, info = env.step(policy.act(obs))
-        t.append(info["t_s"])
-        e.append(info["error_deg"])
-    env.close()
-    return convergence_time_s(t, e)
+    return sim_convergence_s(SCENE.scenario, SCENE.seed, duration_s)
 
 
 @pytest.mark.parametrize("k, estimator", [(0, "raw"), (9, "fused")])

@@ -42,25 +42,9 @@ def _twin_convergence_s(log: Path) -> float:
 
 
 def _sim_convergence_s(calibration: str | None, duration_s: float) -> float:
-    from inspect_env.controllers.policy import AdmittancePolicy
-    from inspect_env.envs.env import InspectSurfaceEnv
-    from inspect_env.envs.metrics import convergence_time_s
-    from inspect_env.scene.scenarios import get_scenario
+    from inspect_env.calibration.evaluate import sim_convergence_s
 
-    scenario, seed = SCENE
-    env = InspectSurfaceEnv(
-        **get_scenario(scenario).env_kwargs("d405", False), calibration=calibration
-    )
-    obs, info = env.reset(seed=seed)
-    policy = AdmittancePolicy()
-    policy.reset()
-    t, e = [info["t_s"]], [info["error_deg"]]
-    for _ in range(int(duration_s * 30)):
-        obs, _, _, _, info = env.step(policy.act(obs))
-        t.append(info["t_s"])
-        e.append(info["error_deg"])
-    env.close()
-    return convergence_time_s(t, e)
+    return sim_convergence_s(*SCENE, duration_s, calibration)
 
 
 def main() -> int:
