@@ -13,8 +13,7 @@ response is fitted as::
 (executed / commanded), ``tau`` its extra first-order time constant [s]: exactly what
 ``ServoConfig``'s ``latency_s``, ``velocity_gain`` and ``time_constant_s`` add to the sim, so
 the fit is what the sim and the twin must play to respond as the arm did. (A model of the
-ramp alone left the sim's own dynamics in the fit: 4-8 ms of extra dead time and a gain
-5-10 % high on the sim itself.)
+ramp alone left the sim's own dynamics in the fit: docs/deploy.md.)
 
 Data (:func:`load_servo_data`): a recording (``--record DIR``: the dense RTDE samples, about
 250 Hz, are the response) or a bridge log (JSON lines: one state per cycle, 30 Hz, coarser).
@@ -23,8 +22,8 @@ controller stamp)`` over the samples within ``OFFSET_WINDOW_S`` of each command 
 never older than its stamp; the minimum is the offset plus the shortest transport, which
 belongs to the dead time anyway), over the samples read in the ``OFFSET_WINDOW_S`` before
 each command. A local minimum, not one for the whole run: the twin's clock skips ticks when
-its host is starved, so its offset to ours creeps (0.7 s over 34 s measured on a loaded
-machine), in steps; a real controller's clock does not.
+its host is starved, so its offset to ours creeps, in steps; a real controller's clock does
+not.
 
 Fit (:func:`fit_axis`): a grid over ``(L, tau)`` with ``K`` solved in closed form, then
 Gauss-Newton on all three; standard errors from the Jacobian, widened for the residual's

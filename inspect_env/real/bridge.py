@@ -118,8 +118,8 @@ def check_action(action: Any) -> np.ndarray:
 
 STALL_BLAME_S = 1.0  # a program stop seen this soon after a stall of ours is blamed on it
 # A gap this close to the watchdog period is a stall: the controller measures the gap on its
-# own clock, after transport, so a 0.100 s gap of ours tripped the twin's 0.1 s watchdog
-# (measured); the longest gap the loop makes on purpose is a frame timeout, 2 frame periods.
+# own clock, after transport, so a gap of just the watchdog period trips it (docs/deploy.md);
+# the longest gap the loop makes on purpose is a frame timeout, 2 frame periods.
 STALL_FRACTION = 0.75
 DEFAULT_WATCHDOG_S = 0.1  # the UR RTDE watchdog the bridge arms (10 Hz), when the arm says none
 

@@ -190,8 +190,8 @@ class RealInspectEnv(gym.Env):
         # No kick after it: the speedL itself feeds the RTDE watchdog (an update of the command
         # register), and a kick that reached the controller within the same 2 ms cycle as the
         # speedL overwrote its command before the control script read it: the speedL was lost
-        # (found on the twin by `inspect-env calibrate servo`: a third of the edges had no
-        # response). ``kick`` is for a loop that has nothing to send.
+        # (found on the twin by `inspect-env calibrate servo`, docs/deploy.md). ``kick`` is for
+        # a loop that has nothing to send.
         self.arm.speed_l_cam(d.twist_cam, reading.tcp_pose_base)
         self._stopped = False
         twist_base = twist_cam_to_base(d.twist_cam, reading.tcp_pose_base)
