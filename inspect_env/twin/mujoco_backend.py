@@ -99,6 +99,7 @@ class MujocoTwinBackend(TwinBackend):
         self._tcp_offset = np.concatenate([self.sim.servo.T_flange_tcp[:3, 3], np.zeros(3)])
         self._safety = SafetyMode.NORMAL
         self.collided = False
+        self._last_speed_l: tuple[tuple[float, ...], float] | None = None
 
     def step(self, dt_s: float) -> None:
         n = int(round(dt_s * self._n_per_s))
@@ -121,9 +122,17 @@ class MujocoTwinBackend(TwinBackend):
         twist = finite_vector(twist_base, 6, "twist_base")
         if self._safety != SafetyMode.NORMAL:
             return  # a stopped arm ignores motion until the stop is cleared
+        command = (tuple(twist.tolist()), float(accel))
+        if command == self._last_speed_l:
+            # The control script runs a held speedL every 2 ms cycle; the same command again
+            # changes nothing, and queueing it every cycle kept the servo from its quiet steps
+            # (the twin's clock then fell behind on a loaded PC).
+            return
         self.sim.servo.speed_l(twist, positive(accel, "accel"))
+        self._last_speed_l = command
 
     def speed_stop(self, decel: float) -> None:
+        self._last_speed_l = None
         self.sim.servo.speed_stop(positive(decel, "decel"))
 
     def set_tcp(self, pose_flange_tcp: ArrayLike) -> None:
@@ -133,6 +142,7 @@ class MujocoTwinBackend(TwinBackend):
 
     def protective_stop(self, mode: SafetyMode = SafetyMode.PROTECTIVE_STOP) -> None:
         self._safety = mode
+        self._last_speed_l = None
         self.sim.servo.speed_stop(self.config.protective_stop_decel)
 
     def unlock_protective_stop(self) -> None:
