@@ -67,11 +67,10 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         threading.Thread(target=sample_memory, daemon=True).start()
         result = Bridge(env, AdmittancePolicy(), log, SOAK_S, recorder).run()
         done.set()
-    assert result.exit_code == EXIT_OK, result.message
     records = [json.loads(x) for x in log.getvalue().splitlines()]
     cycles = [r for r in records if "cycle" in r]
     period = np.diff([r["mono_s"] for r in cycles])
-    settled = [m for t, m in rss if t >= 30.0]
+    settled = [m for t, m in rss if t >= 30.0] or [m for _, m in rss]
     growth = max(settled) - settled[0]
     rec = read_recording(tmp_path / "rec")
     stops = [r for r in cycles if r["safety"]["state"] in ("stop", "fatal")]
@@ -83,6 +82,7 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         f"{rec.end['bytes'] / 1e6:.1f} MB, write p99 {rec.end['write_ms_p99']} ms, "
         f"dropped {rec.end['dropped']}"
     )
+    assert result.exit_code == EXIT_OK, result.message
     assert not stops
     assert growth < 10.0
     assert np.percentile(period, 99) <= 1.2 / 30
