@@ -99,7 +99,7 @@ def test_calibrate_servo_on_a_recorded_excitation_run_of_the_twin(tmp_path: Path
     from inspect_env.real.arm import RtdeArm
     from inspect_env.real.bridge import EXIT_OK, Bridge
     from inspect_env.real.env import RealInspectEnv
-    from inspect_env.real.recording import BridgeRecorder
+    from inspect_env.real.recorder import BridgeRecorder
     from inspect_env.twin import ControllerConfig, TwinProcess
     from inspect_env.twin.camera import TwinCamera
     from inspect_env.twin.mujoco_backend import twin_serial

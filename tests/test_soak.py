@@ -40,7 +40,8 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
     from inspect_env.real.bridge import EXIT_OK, Bridge
     from inspect_env.real.env import RealInspectEnv
     from inspect_env.real.operator_input import ScanningOperator
-    from inspect_env.real.recording import BridgeRecorder, read_recording
+    from inspect_env.real.recorder import BridgeRecorder
+    from inspect_env.real.recording import read_recording
     from inspect_env.scene.operators import OperatorConfig
     from inspect_env.twin import ControllerConfig, TwinProcess
     from inspect_env.twin.camera import TwinCamera

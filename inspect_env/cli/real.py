@@ -242,7 +242,7 @@ def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
     )
     recorder = None
     if args.record:
-        from inspect_env.real.recording import BridgeRecorder
+        from inspect_env.real.recorder import BridgeRecorder
 
         scene = {"scenario": args.scenario, "seed": args.seed} if args.camera == "twin" else None
         meta = {
