@@ -87,7 +87,7 @@ def parse_distances(text: str | None) -> list[float] | None:
 
 def _intrinsics(fx: float, fy: float, cx: float, cy: float, shape: tuple[int, ...]) -> Intrinsics:
     h, w = int(shape[-2]), int(shape[-1])
-    if not (0 <= cx <= w and 0 <= cy <= h and 0.3 * w < fx < 3 * w):
+    if not (0 <= cx <= w and 0 <= cy <= h and fx > 0 and fy > 0):
         raise DepthCalibrationError(
             f"the intrinsics do not fit the {w}x{h} frames (fx={fx:g}, cx={cx:g}, cy={cy:g} px): "
             "frames and intrinsics from different streams or resolutions?"
@@ -270,7 +270,12 @@ def _check_flat(center_m: F, mask: NDArray[np.bool_], z_med: float) -> None:
 def _stage_stats(stage: Stage) -> StageStats:
     n = stage.depth.shape[0]
     if n < MIN_FRAMES:
-        raise DepthCalibrationError(f"{n} frames at one distance: need >= {MIN_FRAMES}")
+        z = stage.depth[stage.depth > 0]
+        at = f" at {float(np.median(z)) * stage.depth_scale:.3f} m" if z.size else ""
+        raise DepthCalibrationError(
+            f"{n} frames{at}: need >= {MIN_FRAMES} frames of a still camera at each distance "
+            "(a recording of a moving camera has none)"
+        )
     mask, z_med = _target(stage)
     z = stage.depth.astype(np.float64) * stage.depth_scale
     valid = z > 0
