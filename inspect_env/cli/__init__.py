@@ -19,6 +19,7 @@ Commands:
   train-bc  clone a policy from a Minari dataset (behaviour cloning)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
+  calibrate fit the sim's servo or depth error model to a recorded run (calib.yml)
   bench     benchmarks: controller, perception, env
 
 inspect-env COMMAND --help describes each."""
@@ -127,6 +128,12 @@ def _bridge(argv: list[str]) -> int:
     return int(bridge_main(argv) or 0)
 
 
+def _calibrate(argv: list[str]) -> int:
+    from inspect_env.cli.calibrate import main as run
+
+    return run(argv)
+
+
 def _twin(argv: list[str]) -> int:
     from inspect_env.cli.real import twin_main
 
@@ -143,6 +150,7 @@ COMMANDS = {
     "train-bc": _train_bc,
     "bridge": _bridge,
     "twin": _twin,
+    "calibrate": _calibrate,
     "bench": _bench,
 }
 
