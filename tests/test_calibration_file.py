@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 import inspect_env  # noqa: F401  (registers the ids)
-from inspect_env.calibration.file import load_calibration, write_block
+from inspect_env.envs.calibration_file import load_calibration, write_block
 from inspect_env.core.errors import ConfigError
 
 SERVO = {"latency_s": 0.035, "gain": 0.93, "time_constant_s": 0.025, "latency_std_s": 0.001}
@@ -52,7 +52,7 @@ def test_a_bad_file_is_refused_with_what_is_wrong(tmp_path: Path, text: str, wor
     f = tmp_path / "bad.yml"
     f.write_text(text)
     with pytest.raises(ConfigError) as info:
-        gym.make("InspectSurfaceLite-v0", calibration=str(f))
+        gym.make("InspectSurfaceLite-v1", calibration=str(f))
     assert words in str(info.value)
 
 
@@ -60,8 +60,8 @@ def test_the_env_plays_the_calibrated_servo_and_depth_terms(tmp_path: Path) -> N
     f = tmp_path / "calib.yml"
     write_block(f, "servo", SERVO)
     write_block(f, "depth", DEPTH)
-    env = gym.make("InspectSurfaceLite-v0", calibration=str(f)).unwrapped
-    plain = gym.make("InspectSurfaceLite-v0").unwrapped
+    env = gym.make("InspectSurfaceLite-v1", calibration=str(f)).unwrapped
+    plain = gym.make("InspectSurfaceLite-v1").unwrapped
     _, info = env.reset(seed=5)
     _, plain_info = plain.reset(seed=5)
     servo = env.sim.servo.config

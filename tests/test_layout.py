@@ -24,6 +24,7 @@ LAYERS = (
     "real",
     "twin",
     "controllers",
+    "calibration",
     "training",
     "evaluation",
     "cli",
@@ -77,3 +78,18 @@ def test_nothing_imports_the_old_top_level_names() -> None:
             if name.split(".")[0] in ("controllers", "training", "evaluation"):
                 bad.append(f"{path.relative_to(ROOT)}:{line} imports {name}")
     assert not bad, "import these as inspect_env.<name>:\n" + "\n".join(bad)
+
+
+def test_every_package_is_installed():
+    """A subpackage missing from pyproject's explicit list works from a checkout (editable
+    install) and is absent from a wheel: every folder with an __init__.py must be listed."""
+    import tomllib
+
+    listed = set(
+        tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {"inspect_env"} | {
+        "inspect_env." + p.parent.name for p in (ROOT / "inspect_env").glob("*/__init__.py")
+    }
+    found |= {"inspect_env." + n for n in ("controllers", "training", "evaluation", "models")}
+    assert found - listed == set(), f"add to [tool.setuptools] packages: {sorted(found - listed)}"

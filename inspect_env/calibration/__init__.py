@@ -1,2 +1,3 @@
-"""Fitting the simulation to a real run: the servo's response (``servo``), the depth error
-model (``depth``), and the calibration file both write and the env reads (``file``)."""
+"""Fitting the simulation to a real run: the servo's response (``servo``) and the depth error
+model (``depth``), checked against the twin (``evaluate``). The calibration file both write and
+the env reads is ``inspect_env.envs.calibration_file`` (the env's layer, below this one)."""

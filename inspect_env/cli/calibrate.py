@@ -8,7 +8,7 @@ prints per camera axis the dead time, gain and time constant with their standard
 the fit's residual (``inspect_env.calibration.servo``). ``depth``: frames of a flat target at
 several distances; prints, per distance, the measured and the modelled axial standard
 deviation and hole fraction (``inspect_env.calibration.depth``). ``--out`` writes (or updates)
-the calibration file (``inspect_env.calibration.file``); a fit that fails prints one line,
+the calibration file (``inspect_env.envs.calibration_file``); a fit that fails prints one line,
 exits 2 and writes nothing.
 """
 
@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         result = _servo(args) if args.what == "servo" else _depth(args)
         if args.out:
-            from inspect_env.calibration.file import write_block
+            from inspect_env.envs.calibration_file import write_block
 
             write_block(args.out, args.what, result)
             print(f"wrote the {args.what} block of {args.out}")

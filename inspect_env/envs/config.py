@@ -105,7 +105,7 @@ class EnvConfig:
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
 
-    # --- calibration (issue 25; inspect_env.calibration.file) --------------------------------
+    # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
     # episode's servo latency / gain draws (and adds its time constant), its depth terms go on
     # top of the noise preset. None: the scenario's own distributions.
@@ -225,7 +225,7 @@ def _check_calibration(path: Any) -> None:
         return
     if not isinstance(path, str | os.PathLike):
         raise ConfigError(f"calibration must be a file path, got {path!r}")
-    from inspect_env.calibration.file import load_calibration
+    from inspect_env.envs.calibration_file import load_calibration
 
     load_calibration(path)
 

@@ -85,10 +85,10 @@ def _config(
 
 
 def _load_calibration(path: str | None) -> Any:
-    """The ``calibration`` file as the env uses it (``inspect_env.calibration.file``), or None."""
+    """The ``calibration`` file as the env uses it (``inspect_env.envs.calibration_file``), or None."""
     if path is None:
         return None
-    from inspect_env.calibration.file import load_calibration
+    from inspect_env.envs.calibration_file import load_calibration
 
     return load_calibration(path)
 
