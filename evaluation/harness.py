@@ -29,17 +29,19 @@ code 2 and a message before any episode runs or any folder is made; Ctrl-C exits
 from __future__ import annotations
 
 import argparse
+import functools
 import math
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
-from inspect_env.controllers.admittance import derived, scenario_controller
+from inspect_env.controllers.admittance import scenario_controller
 from inspect_env.controllers.policy import Policy
 from inspect_env.controllers.reference_1dof import simulate_1dof
 from inspect_env.core.cli_help import HelpFormatter
@@ -52,9 +54,8 @@ from inspect_env.evaluation import report as R
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 
-EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
-PolicyFactory = Callable[[Scenario, float], Policy]
 
 
 # --- one episode -------------------------------------------------------------------------------
@@ -124,67 +125,6 @@ def run_episode(
     (:mod:`inspect_env.evaluation.parallel`) both call this."""
     trace, info0 = rollout(env, policy, seed, n_steps)
     return episode_record(trace, info0, seed, scenario, env.cfg.ctrl_dt_s, reference), trace
-
-
-# --- one scenario ------------------------------------------------------------------------------
-def run_scenario(
-    scenario: Scenario,
-    make_policy: PolicyFactory,
-    policy_desc: Any,
-    out: Path,
-    *,
-    episodes: int,
-    seed: int,
-    noise: str,
-    image: bool,
-    duration_s: float | None = None,
-    estimator: str = "raw",
-    perception_model: str = "pipeline",
-    reference: bool = True,
-    provenance: Provenance | None = None,
-) -> tuple[dict, list[M.EpisodeTrace]]:
-    """Run ``episodes`` episodes (seeds ``seed + i``), writing each episode's CSV and the updated
-    ``results.json`` as it ends; returns the final results and the traces. ``reference``: add
-    the 1-DOF check (for the paper's controller); ``provenance``: recorded in results.json."""
-    env = InspectSurfaceEnv(
-        **scenario.env_kwargs(noise, include_depth=image),
-        estimator=estimator,
-        perception_model=perception_model,
-    )
-    try:
-        dt = env.cfg.ctrl_dt_s
-        n_steps = scenario.n_steps(dt, duration_s)
-        policy = make_policy(scenario, dt)
-        folder = R.scenario_folder(out, scenario.name)
-        results = R.results_header(
-            scenario,
-            policy_desc,
-            derived(scenario_controller(scenario)),
-            env,
-            episodes,
-            seed,
-            n_steps * dt,
-            image,
-        )
-        records: list[dict] = []
-        traces: list[M.EpisodeTrace] = []
-        bar = tqdm(range(episodes), desc=f"{scenario.name:>10}", unit="ep", leave=True)
-        for i in bar:
-            record, trace = run_episode(env, policy, scenario, seed + i, n_steps, reference)
-            records.append(record)
-            traces.append(trace)
-            R.write_episode_csv(folder / "episodes" / f"{seed + i}.csv", trace)
-            complete = i + 1 == episodes
-            if provenance is not None:  # the wall time so far; complete for this scenario
-                results["provenance"] = provenance.as_dict(complete)
-            R.write_results(folder, results, records, complete=complete)
-            bar.set_postfix(
-                final=f"{records[-1]['final_error_deg']:.2f}deg",
-                ok=sum(r["success"] for r in records),
-            )
-        return R.load_results(folder), traces
-    finally:
-        env.close()
 
 
 # --- CLI ---------------------------------------------------------------------------------------
@@ -356,56 +296,67 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
 
 
 def run_policy(
-    policy: Any, scenarios: list[Scenario], out: Path, args: argparse.Namespace, prov: Provenance
+    policy: Any,
+    scenarios: list[Scenario],
+    out: Path,
+    args: argparse.Namespace,
+    backend: Any,
+    prov: Provenance | None = None,
 ) -> int:
-    """Every scenario for one resolved ``policy`` into ``out``: results, plots, report.md.
-    Returns the exit code (0, or 1 if an episode raised); Ctrl-C propagates after the
-    report of what finished is written (it says partial)."""
+    """Every scenario for one resolved ``policy`` into ``out`` on ``backend`` (this process,
+    the pool or Ray: :func:`inspect_env.evaluation.parallel.run_eval`, the one runner):
+    results, plots, report.md. Returns the exit code (0, or 1 if an episode failed: the report
+    says PARTIAL and lists it). Ctrl-C / SIGTERM: the report of what finished is written (it
+    says partial), then the interrupt propagates."""
+    from inspect_env.evaluation import parallel
+
     image = bool(args.image or policy.needs_image)
-
-    def make_policy(sc: Scenario, dt: float) -> Policy:
-        return policy.make(scenario_controller(sc), dt)
-
     print(
         f"{R.run_header(R.policy_name(policy.details), args.noise, image, out)}, "
-        f"estimator {args.estimator}, perception {args.perception}",
+        f"estimator {args.estimator}, perception {args.perception}, on {backend.describe()}",
         flush=True,
     )
-    planned = [sc.name for sc in scenarios]
-    done: dict[str, tuple[Scenario, dict, list[M.EpisodeTrace]]] = {}
-    started: list[str] = []
-    try:
-        for sc in scenarios:
-            started.append(sc.name)
-            results, traces = run_scenario(
-                sc,
-                make_policy,
-                policy.details,
-                out,
-                episodes=args.episodes or sc.default_episodes,
-                seed=args.seed,
-                noise=args.noise,
-                image=image,
-                duration_s=args.duration,
-                estimator=args.estimator,
-                perception_model=args.perception,
-                reference=policy.spec == "admittance",
-                provenance=prov,
-            )
-            done[sc.name] = (sc, results, traces)
-    except KeyboardInterrupt:
-        R.finish(out, started, planned, prov.as_dict(complete=False))
-        raise
-    except InspectEnvError as exc:  # e.g. an episode with no reachable start pose
-        print(f"inspect-env eval: error in {started[-1]}: {exc}", file=sys.stderr)
-        R.finish(out, started, planned, prov.as_dict(complete=False))
-        return EXIT_FAILED
-    if not args.no_plots:
+    job = functools.partial(
+        parallel.EpisodeJob,
+        policy=policy.spec,
+        noise=args.noise,
+        image=image,
+        duration_s=args.duration,
+        estimator=args.estimator,
+        perception_model=args.perception,
+        reference=policy.spec == "admittance",
+    )
+    jobs = [(job(sc.name), args.episodes or sc.default_episodes) for sc in scenarios]
+    names = [sc.name for sc in scenarios]
+    outcome = parallel.run_eval(jobs, args.seed, out, policy.details, backend, prov)
+    if outcome.interrupted is not None:
+        R.finish(out, names, names, outcome.provenance)
+        raise outcome.interrupted
+    for line in outcome.failures:
+        print(f"inspect-env eval: error: {line}", file=sys.stderr)
+    if not args.no_plots and outcome.done:
         from inspect_env.evaluation import plots
 
-        plots.write_all(out, done)
-    R.finish(out, started, planned, prov.as_dict(complete=True))
-    return 0
+        plots.write_all(out, {n: outcome.done[n] for n in names if n in outcome.done})
+    R.finish(out, names, names, outcome.provenance)
+    return EXIT_FAILED if outcome.failures else 0
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``timeout``, a scheduler, ``kill``), raised where Ctrl-C would be, so a
+    terminated run ends as an interrupted one: the partial report, one line, exit 143."""
+
+
+def terminate_as_interrupt() -> Callable[[], None]:
+    """Make SIGTERM raise :class:`Terminated` in the main thread; returns the undo."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None  # signals are the main thread's; nothing to install
+
+    def on_term(signum: int, frame: Any) -> None:
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    return lambda: signal.signal(signal.SIGTERM, previous)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -424,21 +375,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InspectEnvError as exc:
         print(f"inspect-env eval: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    prov = Provenance(["inspect-env", "eval", *argv])
+    # the GL is recorded from the processes that render (parallel.gl_of_run), not probed here
+    prov = Provenance(["inspect-env", "eval", *argv], gl=False)
     several = len(policies) > 1
-    scaled_out = backend.workers > 1 or backend.ray_address is not None
     code = 0
+    undo = terminate_as_interrupt()
     try:
         for label, policy in policies.items():
             folder = out / label if several else out
-            if scaled_out:
-                code = max(code, parallel.eval_main(args, scenarios, policy, folder, backend, prov))
-            else:
-                code = max(code, run_policy(policy, scenarios, folder, args, prov))
-    except KeyboardInterrupt:
-        print(f"\ninterrupted: the finished episodes are in {out}", file=sys.stderr)
-        code = EXIT_INTERRUPTED
+            code = max(code, run_policy(policy, scenarios, folder, args, backend, prov))
+    except KeyboardInterrupt as exc:
+        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"\n{why}: the finished episodes are in {out}", file=sys.stderr)
+        code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     finally:
+        undo()
         parallel.close_backend(backend)
     if several:
         from inspect_env.evaluation import compare

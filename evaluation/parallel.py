@@ -1,15 +1,28 @@
-"""Episodes in parallel: on local processes (:mod:`.pool`) or as Ray tasks (:mod:`.ray_backend`).
+"""The one runner of ``inspect-env eval`` and ``sweep``: episodes in this process, on local
+processes (:mod:`.pool`) or as Ray tasks (:mod:`.ray_backend`).
 
 An :class:`EpisodeJob` says everything a worker needs to build the env and the policy of a
 scenario (names and numbers only, so it pickles and hashes); an episode is a job and a seed.
-A worker keeps the env and policy of its last job, and runs episodes through the harness's own
-:func:`inspect_env.evaluation.harness.run_episode`, so an episode gives the same record wherever
-it runs: ``reset(seed=...)`` draws the whole scene and the policy is reset. The parent orders
-results by seed before anything is summarised or written, so completion order never shows.
+A worker (or this process, with one worker) keeps the env and policy of its last job, and runs
+episodes through :func:`inspect_env.evaluation.harness.run_episode`, so an episode gives the
+same record wherever it runs: ``reset(seed=...)`` draws the whole scene and the policy is reset.
+The parent orders results by seed before anything is summarised or written, so completion order
+never shows, and the backend never shows in a file: 1 worker and N workers write the same
+results.json, CSVs and report.
 
-``run_eval`` is ``inspect-env eval --workers N`` / ``--ray``: every scenario's episodes in one
-queue, one progress bar, each episode's CSV and the scenario's ``results.json`` written by the
-parent as results arrive (at most once a second for results.json, and at the end).
+A failing episode, on every backend: an exception it raises (any ``Exception``) or the death of
+its process is retried up to ``retries`` times, then the episode is recorded as failed by seed
+(``failed_episodes`` in results.json, the report's failures, one line on stderr per distinct
+error) and the run goes on with the other episodes; the run then exits 1 and its report says
+PARTIAL. Why carry on rather than stop: episodes are independent draws, so one seed's failure
+(no reachable start pose, a policy that raises on one observation, a worker killed by the OOM
+killer) says nothing about the others, and stopping would throw away the evidence of the rest;
+a pool cannot stop mid-flight without losing the episodes in flight anyway. The retries are the
+same in this process as on the pool, so the attempts reported do not depend on ``--workers``.
+
+``run_eval`` is ``inspect-env eval``'s loop: every scenario's episodes in one queue, one
+progress bar, each episode's CSV and the scenario's ``results.json`` written by the parent as
+results arrive (at most once a second for results.json, and at the end).
 """
 
 from __future__ import annotations
@@ -24,7 +37,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.core.errors import ConfigError
 from inspect_env.scene.scenarios import Scenario, get_scenario
 
 RETRIES_DEFAULT = 2  # a task is tried 1 + 2 times before it is reported as failed
@@ -112,13 +125,23 @@ def _prepared(job: EpisodeJob) -> tuple[Any, Any, Scenario, int]:
     return _WORKER_CACHE[job]
 
 
-def run_episode_task(task: tuple[EpisodeJob, int]) -> tuple[dict[str, Any], Any]:
-    """``(job, seed)`` -> ``(record, trace)``: what the pool and the Ray tasks call."""
+def run_episode_task(task: tuple[EpisodeJob, int]) -> tuple[dict[str, Any], Any, Any]:
+    """``(job, seed)`` -> ``(record, trace, gl)``: what every backend calls. ``gl``: the GL
+    back end and renderer this process renders with (``None`` if it has rendered nothing)."""
     from inspect_env.evaluation.harness import run_episode
+    from inspect_env.sensing.camera import gl_used
 
     job, seed = task
     env, policy, sc, n_steps = _prepared(job)
-    return run_episode(env, policy, sc, seed, n_steps, job.reference)
+    record, trace = run_episode(env, policy, sc, seed, n_steps, job.reference)
+    return record, trace, gl_used()
+
+
+def release_worker_cache() -> None:
+    """Close the env kept by :func:`_prepared` (the serial backend's, in this process)."""
+    for env, *_ in _WORKER_CACHE.values():
+        env.close()
+    _WORKER_CACHE.clear()
 
 
 # --- the parent side ---------------------------------------------------------------------------
@@ -173,20 +196,42 @@ def _run_here(
     on_failure: Callable[[Any, Any], None],
     attempts: int,
 ) -> None:
-    """``--workers 1``: in this process, one after another (an exception is retried like the
-    pool's; nothing can kill a worker here but the whole run)."""
-    from inspect_env.evaluation.pool import TaskFailure
+    """``--workers 1``: in this process, one after another. An exception is retried and
+    reported exactly as a pool worker reports it (module docstring); Ctrl-C and SIGTERM
+    (``KeyboardInterrupt``) are not caught. Nothing can kill a worker here but the whole run."""
+    from inspect_env.evaluation.pool import TaskFailure, exception_line
 
-    for key, task in tasks:
-        for attempt in range(1, attempts + 1):
-            try:
-                value = run_episode_task(task)
-            except InspectEnvError as exc:
-                if attempt == attempts:
-                    on_failure(key, TaskFailure(attempts, f"{type(exc).__name__}: {exc}"))
-            else:
-                on_result(key, value)
-                break
+    try:
+        for key, task in tasks:
+            for attempt in range(1, attempts + 1):
+                try:
+                    value = run_episode_task(task)
+                except Exception as exc:  # noqa: BLE001 - as the pool's workers: reported
+                    if attempt == attempts:
+                        on_failure(key, TaskFailure(attempts, exception_line(exc)))
+                else:
+                    on_result(key, value)
+                    break
+    finally:
+        release_worker_cache()
+
+
+GL_NOT_USED = {"backend": "none", "renderer": "not used: the image-free env renders nothing"}
+GL_UNKNOWN = {"backend": "unknown", "renderer": "unknown: no episode rendered"}
+
+
+def gl_of_run(image: bool, seen: Iterable[dict[str, str]]) -> dict[str, str]:
+    """The provenance's ``machine.gl`` of a run: what its episodes' processes rendered with
+    (``seen``, from :func:`run_episode_task`), never what this process could have used."""
+    distinct = sorted({(g["backend"], g["renderer"]) for g in seen})
+    if not image:
+        return dict(GL_NOT_USED)
+    if not distinct:
+        return dict(GL_UNKNOWN)
+    return {
+        "backend": "; ".join(b for b, _ in distinct),
+        "renderer": "; ".join(r for _, r in distinct),
+    }
 
 
 @dataclass
@@ -197,18 +242,22 @@ class _ScenarioRun:
     planned: int
     records: dict[int, dict] = dataclasses.field(default_factory=dict)
     traces: dict[int, Any] = dataclasses.field(default_factory=dict)
+    failed: dict[int, dict] = dataclasses.field(default_factory=dict)  # seed -> why
     written_at: float = 0.0
-    provenance: Callable[[bool], dict] | None = None  # complete -> results.json provenance
 
-    def write(self, force: bool = False) -> None:
+    @property
+    def complete(self) -> bool:
+        return len(self.records) == self.planned
+
+    def write(self, provenance: dict | None, force: bool = False) -> None:
         from inspect_env.evaluation import report as R
 
         if force or time.monotonic() - self.written_at > 1.0:
+            if provenance is not None:
+                self.header["provenance"] = provenance
             records = [self.records[s] for s in sorted(self.records)]
-            complete = len(records) == self.planned
-            if self.provenance is not None:
-                self.header["provenance"] = self.provenance(complete)
-            R.write_results(self.folder, self.header, records, complete)
+            failed = [self.failed[s] for s in sorted(self.failed)]
+            R.write_results(self.folder, self.header, records, self.complete, failed)
             self.written_at = time.monotonic()
 
 
@@ -235,49 +284,104 @@ def _scenario_run(job: EpisodeJob, out: Path, episodes: int, seed: int, desc: An
     return _ScenarioRun(sc, R.scenario_folder(out, sc.name), header, episodes)
 
 
+@dataclass
+class EvalOutcome:
+    """What :func:`run_eval` ran: the complete scenarios as the plots take them
+    (``{name: (scenario, results, traces)}``), one line per distinct error of the failed
+    episodes, the provenance of the run as it ended (``None`` if none was given), and the
+    interrupt that stopped it (the caller writes its report, then raises it)."""
+
+    done: dict[str, tuple[Scenario, dict, list]]
+    failures: list[str]
+    provenance: dict | None
+    interrupted: KeyboardInterrupt | None = None
+
+
+def failure_lines(failed: Mapping[str, Mapping[int, dict]]) -> list[str]:
+    """One line per distinct error: how many episodes it failed, which (scenario, seeds)."""
+    by_error: dict[tuple[str, int], dict[str, list[int]]] = {}
+    for name, seeds in failed.items():
+        for seed, f in sorted(seeds.items()):
+            by_error.setdefault((f["error"], f["attempts"]), {}).setdefault(name, []).append(seed)
+    lines = []
+    for (error, attempts), where in by_error.items():
+        n = sum(len(v) for v in where.values())
+        at = "; ".join(
+            f"{name} seed{'s' if len(v) > 1 else ''} {_seeds(v)}" for name, v in where.items()
+        )
+        tries = f"{attempts} time{'s' if attempts > 1 else ''}"
+        lines.append(f"{n} episode{'s' if n > 1 else ''} failed {tries} ({at}): {error}")
+    return lines
+
+
+def _seeds(seeds: list[int]) -> str:
+    """``0-2, 5`` for ``[0, 1, 2, 5]``."""
+    runs: list[list[int]] = []
+    for s in seeds:
+        if runs and s == runs[-1][-1] + 1:
+            runs[-1].append(s)
+        else:
+            runs.append([s])
+    return ", ".join(str(r[0]) if len(r) == 1 else f"{r[0]}-{r[-1]}" for r in runs)
+
+
 def run_eval(
     jobs: list[tuple[EpisodeJob, int]],
     seed: int,
     out: Path,
     desc: Any,
     backend: Backend,
-    provenance: Callable[[bool], dict] | None = None,
-) -> tuple[dict[str, tuple[Scenario, dict, list]], list[str]]:
-    """Run ``(job, episodes)`` per scenario on ``backend``; returns what the harness's plots
-    take (``{name: (scenario, results, traces)}``, complete scenarios only) and one line per
-    failed episode (scenario, seed, attempts, error). Ctrl-C: results so far are written."""
+    provenance: Any = None,
+) -> EvalOutcome:
+    """Run ``(job, episodes)`` per scenario on ``backend`` (any backend: the same files);
+    ``provenance``: a :class:`inspect_env.core.provenance.Provenance`, recorded in every
+    results.json with the GL the episodes used (:func:`gl_of_run`). Ctrl-C / SIGTERM: the
+    results so far are written (``complete`` false) and the interrupt is returned in the
+    outcome, so the caller can write the report before it raises it."""
     from tqdm import tqdm
 
     from inspect_env.evaluation import report as R
 
     runs = {job.scenario: _scenario_run(job, out, n, seed, desc) for job, n in jobs}
-    for run in runs.values():
-        run.provenance = provenance
+    image = any(job.image for job, _ in jobs)
+    gl_seen: list[dict[str, str]] = []
     tasks = [((job.scenario, seed + i), (job, seed + i)) for job, n in jobs for i in range(n)]
-    failures: list[str] = []
     bar = tqdm(total=len(tasks), desc=backend.describe(), unit="ep", file=sys.stderr)
 
-    def on_result(key: tuple[str, int], value: tuple[dict, Any]) -> None:
+    def prov(run: _ScenarioRun | None) -> dict | None:
+        if provenance is None:
+            return None
+        complete = all(r.complete for r in runs.values()) if run is None else run.complete
+        return provenance.as_dict(complete, gl=gl_of_run(image, gl_seen))
+
+    def on_result(key: tuple[str, int], value: tuple[dict, Any, Any]) -> None:
         run = runs[key[0]]
-        record, trace = value
+        record, trace, gl = value
+        if gl is not None and gl not in gl_seen:
+            gl_seen.append(gl)
         run.records[key[1]], run.traces[key[1]] = record, trace
         R.write_episode_csv(run.folder / "episodes" / f"{key[1]}.csv", trace)
-        run.write(force=len(run.records) == run.planned)
+        run.write(prov(run), force=run.complete)
         bar.update()
         ok = sum(r["success"] for v in runs.values() for r in v.records.values())
-        bar.set_postfix(ok=ok, failed=len(failures))
+        bar.set_postfix(ok=ok, failed=sum(len(v.failed) for v in runs.values()))
 
     def on_failure(key: tuple[str, int], failure: Any) -> None:
-        failures.append(f"{key[0]} seed {key[1]}: failed {failure.attempts} times: {failure.error}")
+        run = runs[key[0]]
+        run.failed[key[1]] = {"seed": key[1], "attempts": failure.attempts, "error": failure.error}
+        run.write(prov(run), force=True)
         bar.update()
-        bar.set_postfix(failed=len(failures))
+        bar.set_postfix(failed=sum(len(v.failed) for v in runs.values()))
 
+    interrupted = None
     try:
         run_episodes(backend, tasks, on_result, on_failure)
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM through harness.terminate_as_interrupt
+        interrupted = exc
     finally:
         bar.close()
         for run in runs.values():
-            run.write(force=True)
+            run.write(prov(run), force=True)
     done = {
         name: (
             run.scenario,
@@ -285,9 +389,10 @@ def run_eval(
             [run.traces[s] for s in sorted(run.traces)],
         )
         for name, run in runs.items()
-        if len(run.records) == run.planned
+        if run.complete
     }
-    return done, failures
+    failures = failure_lines({name: run.failed for name, run in runs.items()})
+    return EvalOutcome(done, failures, prov(None), interrupted)
 
 
 def make_backend(workers: int | None, ray: str | None, retries: int) -> Backend:
@@ -312,58 +417,3 @@ def close_backend(backend: Backend) -> None:
         from inspect_env.evaluation import ray_backend
 
         ray_backend.disconnect()
-
-
-def eval_main(
-    args: Any,
-    scenarios: list[Scenario],
-    policy: Any,
-    out: Path,
-    backend: Backend,
-    provenance: Any = None,
-) -> int:
-    """One policy of ``inspect-env eval`` on ``backend`` (the harness's ``main`` hands over here
-    when ``--workers`` > 1 or ``--ray``): the same outputs as the serial run
-    (``harness.run_policy``). Ctrl-C: the report of what finished is written (partial), then
-    the interrupt propagates."""
-    from inspect_env.evaluation import report as R
-
-    image = bool(args.image or policy.needs_image)
-    print(
-        f"{R.run_header(R.policy_name(policy.details), args.noise, image, out)}, "
-        f"estimator {args.estimator}, perception {args.perception}, on {backend.describe()}",
-        flush=True,
-    )
-    reference = policy.spec == "admittance"
-    jobs = [
-        (
-            EpisodeJob(
-                sc.name,
-                policy.spec,
-                args.noise,
-                image,
-                args.duration,
-                args.estimator,
-                args.perception,
-                reference=reference,
-            ),
-            args.episodes or sc.default_episodes,
-        )
-        for sc in scenarios
-    ]
-    names = [sc.name for sc in scenarios]
-    prov = (lambda complete: provenance.as_dict(complete)) if provenance is not None else None
-    try:
-        done, failures = run_eval(jobs, args.seed, out, policy.details, backend, prov)
-    except KeyboardInterrupt:
-        R.finish(out, names, names, None if prov is None else prov(False))
-        raise
-    for line in failures:
-        print(f"inspect-env eval: error: {line}", file=sys.stderr)
-    if not args.no_plots and done:
-        from inspect_env.evaluation import plots
-
-        plots.write_all(out, {n: done[n] for n in names if n in done})
-    complete = not failures and len(done) == len(names)
-    R.finish(out, names, names, None if prov is None else prov(complete))
-    return 1 if failures else 0

@@ -41,26 +41,39 @@ class TaskFailure:
     error: str
 
 
+def exception_line(exc: BaseException) -> str:
+    """The last line of ``exc``'s traceback (``ValueError: bad task 1``): how a task's error is
+    reported, by the pool's workers and by the serial backend alike."""
+    return traceback.format_exception_only(type(exc), exc)[-1].strip()
+
+
 def _worker_loop(
     conn: Connection, fn: Callable[[Any], Any], environ: dict[str, str], path: list[str]
 ) -> None:
-    """Run tasks from ``conn`` until it sends ``None``; exceptions go back as text. ``environ``
-    and ``path``: the parent's environment and ``sys.path`` now (the forkserver has those of
-    its own start), so a ``module:attr`` policy imports in a worker as in the parent."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    """Run tasks from ``conn`` until it sends ``None`` or is gone; exceptions go back as text.
+    ``environ`` and ``path``: the parent's environment and ``sys.path`` now (the forkserver
+    has those of its own start), so a ``module:attr`` policy imports in a worker as in the
+    parent. Ctrl-C and SIGTERM (a ``timeout`` or a scheduler signals the whole process group)
+    are the parent's to handle: it writes the partial report and kills the workers. A parent
+    that died without doing so closes the pipe: the worker then ends quietly, not with a
+    ``BrokenPipeError`` traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     os.environ.clear()
     os.environ.update(environ)
     sys.path[:] = path
-    while True:
-        msg = conn.recv()
-        if msg is None:
-            return
-        key, arg = msg
-        try:
-            conn.send(("ok", key, fn(arg)))
-        except Exception as exc:  # noqa: BLE001 - any failure of a task is reported, not fatal
-            last = traceback.format_exception_only(type(exc), exc)[-1].strip()
-            conn.send(("error", key, last))
+    try:
+        while True:
+            msg = conn.recv()
+            if msg is None:
+                return
+            key, arg = msg
+            try:
+                conn.send(("ok", key, fn(arg)))
+            except Exception as exc:  # noqa: BLE001 - any failure of a task is reported
+                conn.send(("error", key, exception_line(exc)))
+    except (EOFError, OSError):  # the parent is gone
+        return
 
 
 def _death(exitcode: int | None) -> str:

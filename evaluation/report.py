@@ -23,6 +23,7 @@ import csv
 import json
 import math
 import shutil
+from collections.abc import Sequence
 from dataclasses import fields
 from importlib import resources
 from pathlib import Path
@@ -181,12 +182,16 @@ def results_header(
     }
 
 
-def write_results(folder: Path, header: dict, records: list[dict], complete: bool) -> None:
-    """Rewrite ``results.json`` with the episodes so far and their summary (atomically)."""
+def write_results(
+    folder: Path, header: dict, records: list[dict], complete: bool, failed: Sequence[dict] = ()
+) -> None:
+    """Rewrite ``results.json`` with the episodes so far, their summary and the episodes that
+    failed to run (``failed_episodes``: seed, attempts, error), atomically."""
     data = {
         **header,
         "complete": complete,
         "episodes": records,
+        "failed_episodes": list(failed),
         "summary": M.summarise_episodes(records),
     }
     _atomic_write(
@@ -273,6 +278,10 @@ def _s(summary: dict, key: str, stat: str) -> float:
     return num(summary.get(key, {}).get(stat))
 
 
+def _rate(x: float) -> str:
+    return "n/a" if math.isnan(x) else f"{x:.0%}"  # n/a: no episode finished
+
+
 def summary_table(results: dict[str, dict]) -> list[str]:
     lines = [
         "| scenario | episodes | success | final error median / p90 [deg] | "
@@ -288,8 +297,10 @@ def summary_table(results: dict[str, dict]) -> list[str]:
             if r.get("judge") == "tracking"
             else ("final_error_deg", "")
         )
+        failed = len(r.get("failed_episodes", []))
+        episodes = f"{s['n_episodes']} ({failed} failed to run)" if failed else s["n_episodes"]
         lines.append(
-            f"| {name} | {s['n_episodes']} | {num(s['success_rate']):.0%} | "
+            f"| {name} | {episodes} | {_rate(num(s['success_rate']))} | "
             f"{fmt(_s(s, key, 'median'))} / {fmt(_s(s, key, 'p90'))}{tag} | "
             f"{fmt(_s(s, 'convergence_time_s', 'median'))} / "
             f"{fmt(_s(s, 'convergence_time_s', 'p90'))}{never} | "
@@ -355,6 +366,9 @@ def paper_section(results: dict[str, dict]) -> list[str]:
     lines = []
     for name, r in results.items():
         s = r["summary"]
+        if not r["episodes"]:
+            lines.append(f"- {name}: no episode finished; nothing to compare.")
+            continue
         if r.get("judge") == "tracking":
             lines.append(
                 f"- {name}: judged on the error while tracking a moving operator; the paper "
@@ -393,14 +407,26 @@ def by_surface(episodes: list[dict]) -> str:
 
 
 def failures_section(name: str, r: dict) -> list[str]:
-    eps = r["episodes"]
-    bad = [e for e in eps if not e["success"]]
-    if not bad:
-        return [f"- {name}: every episode succeeded ({r['success_rule']})."]
+    """What failed in one scenario: the episodes that did not run to their end (an error, a
+    dead worker), then the finished ones that missed the success rule."""
+    eps, crashed = r["episodes"], r.get("failed_episodes", [])
     lines = [
-        f"- {name}: {len(bad)} of {len(eps)} failed ({r['success_rule']}); "
-        f"successes by surface: {by_surface(eps)}"
+        f"- {name}: seed {f['seed']} failed to run ({f['attempts']} "
+        f"{'try' if f['attempts'] == 1 else 'tries'}): {f['error']}"
+        for f in crashed[:20]
     ]
+    if len(crashed) > 20:
+        lines.append(f"- {name}: ... and {len(crashed) - 20} more episodes failed to run")
+    bad = [e for e in eps if not e["success"]]
+    if not eps:
+        return lines or [f"- {name}: no episode finished."]
+    finished = " finished" if crashed else ""
+    if not bad:
+        return [*lines, f"- {name}: every{finished} episode succeeded ({r['success_rule']})."]
+    lines.append(
+        f"- {name}: {len(bad)} of {len(eps)}{finished} episodes failed ({r['success_rule']}); "
+        f"successes by surface: {by_surface(eps)}"
+    )
     for e in bad[:20]:
         lines.append(
             f"  - seed {e['seed']}: {e['surface_kind']}, start "
@@ -422,6 +448,7 @@ def run_status(
         return True, "Status: complete."
     parts = [
         f"{n} {len(results[n]['episodes'])} of {results[n]['episodes_planned']} episodes"
+        + (f" ({k} failed to run)" if (k := len(results[n].get("failed_episodes", []))) else "")
         for n in short
     ]
     if missing:

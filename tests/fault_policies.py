@@ -4,12 +4,15 @@
 admittance controller, except that the first process to reach its 10th step in an episode
 claims ``$INSPECT_ENV_TEST_MARKER`` (created exclusively, so exactly one crash in the whole run)
 and kills itself with SIGKILL. ``CrashAlways``: every episode kills its process.
+``RaiseAbove30Deg``: an episode that raises (a failing episode of the serial backend too).
 """
 
 from __future__ import annotations
 
 import os
 import signal
+
+import numpy as np
 
 from inspect_env.controllers.policy import AdmittancePolicy
 
@@ -38,3 +41,14 @@ class CrashAlways(CrashOnce):
     @staticmethod
     def _claim() -> bool:
         return True
+
+
+class RaiseAbove30Deg(AdmittancePolicy):
+    """Raises ``RuntimeError`` on the first valid observation whose error exceeds 30 deg: every
+    paper-40 episode fails in the same way on every backend, every paper-15 episode runs."""
+
+    def act(self, observation):  # type: ignore[override]
+        error = np.asarray(observation["error_cam"], dtype=float)
+        if observation["perception_valid"][0] > 0.5 and np.linalg.norm(error) > np.radians(30):
+            raise RuntimeError("injected failure: start error above 30 deg")
+        return super().act(observation)

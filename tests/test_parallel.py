@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import sys
 import time
@@ -120,10 +121,53 @@ def test_an_episode_that_always_kills_its_worker_is_reported_by_seed(tmp_path, m
     argv += ["--policy", "fault_policies:CrashAlways", "--out", str(out)]
     assert ev.main(argv) == ev.EXIT_FAILED
     err = capsys.readouterr().err
-    for seed in (5, 6):
-        assert f"randomised seed {seed}: failed 2 times: worker died by signal SIGKILL" in err
+    assert "2 episodes failed 2 times (randomised seeds 5-6): worker died by signal SIGKILL" in err
     r = json.loads((out / "randomised" / "results.json").read_text())
     assert r["complete"] is False and r["episodes"] == []
+    assert [(f["seed"], f["attempts"]) for f in r["failed_episodes"]] == [(5, 2), (6, 2)]
+    assert r["provenance"]["machine"]["gl"]["backend"] == "none"  # image-free: nothing rendered
+
+
+def _without_provenance(report: str) -> str:
+    return report.split("## Provenance")[0]
+
+
+FAILING = ["--scenario", "paper-15", "paper-40", "--episodes", "2", "--duration", "1"]
+FAILING += ["--retries", "0", "--no-plots", "--policy", "fault_policies:RaiseAbove30Deg"]
+
+
+def test_a_failing_episode_ends_the_same_with_one_and_two_workers(tmp_path, monkeypatch, capsys):
+    """The one runner: an episode that raises is recorded by seed and the run goes on, in this
+    process as on the pool; the files are the same, the report says PARTIAL and names it."""
+    monkeypatch.syspath_prepend(str(HERE))
+    outs = {}
+    for workers in ("1", "2"):
+        out = outs[workers] = tmp_path / f"w{workers}"
+        assert ev.main([*FAILING, "--workers", workers, "--out", str(out)]) == ev.EXIT_FAILED
+        err = capsys.readouterr().err
+        assert "Traceback" not in err
+        (line,) = [x for x in err.splitlines() if x.startswith("inspect-env eval: error:")]
+        assert line.endswith(
+            "2 episodes failed 1 time (paper-40 seeds 0-1): "
+            "RuntimeError: injected failure: start error above 30 deg"
+        )
+        r40 = json.loads((out / "paper-40" / "results.json").read_text())
+        assert r40["complete"] is False and r40["episodes"] == []
+        assert [f["seed"] for f in r40["failed_episodes"]] == [0, 1]
+        assert len(json.loads((out / "paper-15" / "results.json").read_text())["episodes"]) == 2
+        report = (out / "report.md").read_text()
+        assert "PARTIAL" in report and "paper-40 0 of 2 episodes (2 failed to run)" in report
+        assert "| paper-40 | 0 (2 failed to run) | n/a |" in report
+        assert not re.search(r"\bnan\b", report)
+        assert "paper-40: seed 1 failed to run (1 try): RuntimeError: injected" in report
+        assert "paper-40: every" not in report and "paper-15: 2 of 2 episodes failed" in report
+    for name in ("paper-15", "paper-40"):
+        a, b = (json.loads((outs[w] / name / "results.json").read_text()) for w in ("1", "2"))
+        a.pop("provenance"), b.pop("provenance")
+        assert a == b
+    assert _without_provenance((outs["1"] / "report.md").read_text()) == _without_provenance(
+        (outs["2"] / "report.md").read_text()
+    )
 
 
 @pytest.mark.parametrize("flags", [["--workers", "0"], ["--retries", "-1"]])

@@ -146,10 +146,15 @@ class Provenance:
             "machine": machine(gl),
         }
 
-    def as_dict(self, complete: bool) -> dict[str, Any]:
-        """JSON-friendly provenance: the facts above, start time, wall time so far, complete."""
+    def as_dict(self, complete: bool, gl: dict[str, str] | None = None) -> dict[str, Any]:
+        """JSON-friendly provenance: the facts above, start time, wall time so far, complete.
+        ``gl``: the GL the run's rendering processes used, for ``machine.gl`` (a run whose
+        workers render knows it only from them; the probe here would name this process's)."""
+        static = self.static
+        if gl is not None:
+            static = {**static, "machine": {**static["machine"], "gl": dict(gl)}}
         return {
-            **self.static,
+            **static,
             "started_utc": self.started.isoformat(timespec="seconds"),
             "wall_s": round(time.monotonic() - self._t0, 3),
             "complete": bool(complete),

@@ -153,6 +153,7 @@ class DepthRenderer:
             self._renderer = mujoco.Renderer(self._model, height=h, width=w)
         finally:
             self._model.vis.quality.offsamples = samples
+        _note_gl_used()  # the context is current right after it is made
         self._renderer.enable_depth_rendering()
         self._option = mujoco.MjvOption()
         for group in self.hidden_groups:
@@ -187,6 +188,31 @@ class DepthRenderer:
 
 
 _GL_PIDS: set[int] = set()  # processes that created a GL context (inherited through fork)
+_GL_USED: dict[int, dict[str, str]] = {}  # pid -> the GL it rendered with (see gl_used)
+
+
+def _note_gl_used() -> None:
+    if os.getpid() in _GL_USED:
+        return
+    try:
+        from OpenGL import GL
+
+        renderer = GL.glGetString(GL.GL_RENDERER).decode()
+    except Exception as exc:  # noqa: BLE001 - a name we cannot read is recorded as unknown
+        renderer = f"unknown ({type(exc).__name__})"
+    _GL_USED[os.getpid()] = {
+        "backend": os.environ.get("MUJOCO_GL", "default"),
+        "renderer": renderer,
+    }
+
+
+def gl_used() -> dict[str, str] | None:
+    """``{"backend": MUJOCO_GL, "renderer": GL_RENDERER}`` that this process has rendered
+    depth with, or ``None`` if it has not rendered (what a run's provenance records, rather
+    than what another process could have used)."""
+    return _GL_USED.get(os.getpid())
+
+
 _ORPHANS: list[Any] = []
 
 
