@@ -23,7 +23,12 @@ carries the run's provenance (:mod:`inspect_env.core.provenance`). With ``--poli
 than once, each policy runs the same seeds into ``<out>/<policy>/`` and ``<out>/comparison.md``
 compares them (:mod:`inspect_env.evaluation.compare`). Bad input (unknown scenario, missing or
 corrupt policy file, a seed out of range, output folder not writable or not empty) exits with
-code 2 and a message before any episode runs or any folder is made; Ctrl-C exits with 130.
+code 2 and a message before any episode runs or any folder is made. Every ``--workers`` runs
+through the one runner, :func:`inspect_env.evaluation.parallel.run_eval` (1: in this process),
+so the files and the handling of a failing episode never depend on it: an episode that raises
+or whose worker dies is retried ``--retries`` times, then recorded by seed while the others go
+on (exit 1, a PARTIAL report naming it, one line per distinct error on stderr). Ctrl-C exits
+with 130 and SIGTERM with 143, both after writing the report of what finished (PARTIAL).
 """
 
 from __future__ import annotations
@@ -360,8 +365,9 @@ def terminate_as_interrupt() -> Callable[[], None]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``inspect-env eval``; the exit code: 0, 1 an episode raised, 2 bad input
-    (nothing ran, no folder made), 130 Ctrl-C (finished episodes kept, reports say partial)."""
+    """Entry point of ``inspect-env eval``; the exit code: 0, 1 an episode failed, 2 bad input
+    (nothing ran, no folder made), 130 Ctrl-C and 143 SIGTERM (finished episodes kept, reports
+    say partial)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)

@@ -1,6 +1,7 @@
 """Tests of the scale-out path of ``inspect-env eval``: the fault-tolerant process pool
 (inspect_env.evaluation.pool), parallel episodes identical to the serial run, killed workers
-retried, a repeatedly failing episode reported by seed, and the refusals of bad ``--workers`` /
+retried, a repeatedly failing episode reported by seed (the same with one worker as with two),
+SIGTERM ending like Ctrl-C, the GL the workers used, and the refusals of bad ``--workers`` /
 ``--ray`` values before anything is written. The Ray test starts a private local instance and
 is skipped where Ray is not installed."""
 
@@ -10,6 +11,7 @@ import json
 import os
 import re
 import signal
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -168,6 +170,51 @@ def test_a_failing_episode_ends_the_same_with_one_and_two_workers(tmp_path, monk
     assert _without_provenance((outs["1"] / "report.md").read_text()) == _without_provenance(
         (outs["2"] / "report.md").read_text()
     )
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_sigterm_ends_like_ctrl_c(tmp_path, workers):
+    """SIGTERM to the whole process group, as ``timeout`` and schedulers send it: the partial
+    report, one line, exit 143, and no traceback from the parent or a worker."""
+    out = tmp_path / "term"
+    cli = Path(sys.executable).with_name("inspect-env")
+    argv = [str(cli), "eval", "--scenario", "randomised", "--episodes", "40", "--duration", "1"]
+    argv += ["--no-plots", "--workers", workers, "--out", str(out)]
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    t0 = time.monotonic()
+    while not list((out / "randomised" / "episodes").glob("*.csv")):
+        assert proc.poll() is None and time.monotonic() - t0 < 120, "no episode finished"
+        time.sleep(0.1)
+    os.killpg(proc.pid, signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == ev.EXIT_TERMINATED, stderr
+    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr
+    lines = [x for x in stderr.replace("\r", "\n").splitlines() if "terminated" in x]
+    assert lines == [f"terminated (SIGTERM): the finished episodes are in {out}"]
+    r = json.loads((out / "randomised" / "results.json").read_text())
+    assert r["complete"] is False and 1 <= len(r["episodes"]) < 40
+    report = (out / "report.md").read_text()
+    assert f"randomised {len(r['episodes'])} of 40 episodes" in report and "PARTIAL" in report
+
+
+def test_an_image_run_records_the_gl_its_workers_used(tmp_path, monkeypatch):
+    """The provenance names the GL the rendering processes used (here the workers), and says
+    unknown when no episode came back to say it."""
+    from inspect_env.evaluation.parallel import GL_UNKNOWN
+
+    monkeypatch.syspath_prepend(str(HERE))
+    base = ["--scenario", "paper-15", "--episodes", "1", "--duration", "0.5", "--image"]
+    base += ["--no-plots", "--workers", "2", "--retries", "0"]
+    assert ev.main([*base, "--out", str(tmp_path / "ok")]) == 0
+    gl = json.loads((tmp_path / "ok" / "paper-15" / "results.json").read_text())["provenance"]
+    assert gl["machine"]["gl"]["backend"] == os.environ.get("MUJOCO_GL", "egl")
+    assert not gl["machine"]["gl"]["renderer"].startswith("unknown")
+    argv = [*base, "--policy", "fault_policies:CrashAlways", "--out", str(tmp_path / "dead")]
+    assert ev.main(argv) == ev.EXIT_FAILED
+    r = json.loads((tmp_path / "dead" / "paper-15" / "results.json").read_text())
+    assert r["provenance"]["machine"]["gl"] == GL_UNKNOWN
 
 
 @pytest.mark.parametrize("flags", [["--workers", "0"], ["--retries", "-1"]])
