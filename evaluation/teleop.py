@@ -38,7 +38,6 @@ import sys
 from pathlib import Path
 
 from inspect_env.core.errors import InspectEnvError
-from inspect_env.evaluation.teleop_session import TeleopSession
 
 
 # --- CLI ---------------------------------------------------------------------------------------
@@ -91,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     from inspect_env.evaluation import teleop_record as TR
 
-    if args.report is not None:
+    if args.report is not None:  # no window: nothing of the viewer is imported
         return TR.report_main(args.report, args.noise)
     try:
         size = _size(args.size)
@@ -115,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     except InspectEnvError as exc:
         print(f"inspect-env teleop: error: {exc}", file=sys.stderr)
         return 2
+    from inspect_env.evaluation.teleop_session import TeleopSession
+
     try:
         session = TeleopSession(
             args.assist,

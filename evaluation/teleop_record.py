@@ -165,20 +165,33 @@ def convergence_times_s(traces: list) -> np.ndarray:
     return np.array([M.convergence_time_s(t.t_s - t.t_s[0], t.error_deg) for t in traces])
 
 
-def build_report(trials: list[dict[str, str]], controller_s: np.ndarray, name: str) -> str:
-    """Markdown: the lab's trials against the paper's ten (Table I) and the controller."""
+def build_report(
+    trials: list[dict[str, str]], controller_s: np.ndarray, name: str, same_seeds: bool = True
+) -> str:
+    """Markdown: the lab's trials against the paper's ten (Table I) and the controller.
+
+    A file in the paper's own format (``trial,time_s`` only) holds times and nothing about
+    accuracy: its trials are compared by time alone and no "within 1 deg" count is claimed.
+    ``same_seeds``: the controller ran the trials' seeds (else the file had none)."""
+    accuracy = any("success" in r for r in trials)
     done = [r for r in trials if r.get("outcome", "done") == "done"]
     failed = [r for r in trials if r.get("outcome", "done") != "done"]
     t_done = np.array([float(r["time_s"]) for r in done])
-    ok = [r for r in done if r.get("success", "1") == "1"]
+    ok = [r for r in done if r.get("success") == "1"]
     t_ok = np.array([float(r["time_s"]) for r in ok])
     human = R.load_human_trials()
     conv = controller_s[np.isfinite(controller_s)]
-    rows = [
-        ("paper Table I (human)", human, "not reported"),
+    who = "controller, same seeds" if same_seeds else f"controller, seeds 0-{controller_s.size - 1}"
+    mine = [
         (f"{name}: done trials", t_done, f"{len(ok)}/{len(done)} within 1 deg"),
         (f"{name}: done and within 1 deg", t_ok, f"{len(ok)}/{len(done)}"),
-        ("controller, same seeds", conv, f"{conv.size}/{controller_s.size} converged"),
+    ]
+    if not accuracy:
+        mine = [(f"{name}: trials", t_done, "not recorded (times only)")]
+    rows = [
+        ("paper Table I (human)", human, "not reported"),
+        *mine,
+        (who, conv, f"{conv.size}/{controller_s.size} converged"),
     ]
     lines = [
         f"# Teleoperation trials: {name}",
@@ -211,13 +224,18 @@ def build_report(trials: list[dict[str, str]], controller_s: np.ndarray, name: s
         lines.append(f"- Simulation behind real time in trials {', '.join(behind)}.")
     h_mean, c_mean = float(human.mean()), _mean_sd(conv)[0]
     if conv.size:
-        mine = (
-            f"these trials (within 1 deg) / controller {t_ok.mean() / c_mean:.2f}; "
-            if t_ok.size
-            else "no trial ended within 1 deg, so no ratio for these trials; "
-        )
+        if not accuracy:
+            mine_ratio = (
+                f"these trials (times only) / controller {t_done.mean() / c_mean:.2f}; "
+                if t_done.size
+                else ""
+            )
+        elif t_ok.size:
+            mine_ratio = f"these trials (within 1 deg) / controller {t_ok.mean() / c_mean:.2f}; "
+        else:
+            mine_ratio = "no trial ended within 1 deg, so no ratio for these trials; "
         ratio = h_mean / c_mean
-        lines.append(f"- Ratios of the means: {mine}paper human / controller {ratio:.2f}.")
+        lines.append(f"- Ratios of the means: {mine_ratio}paper human / controller {ratio:.2f}.")
     lines.append(
         "- Caveat: a human trial ends when the operator pressed SPACE; the controller's time is "
         "when the true error last entered the 1 deg band."
@@ -231,13 +249,16 @@ def report_main(path: Path, noise: str = "d405") -> int:
     path = Path(path)
     try:
         trials = load_trials(path)
+        if not trials:
+            raise InspectEnvError(f"{path} holds no trials")
         seeds = sorted({int(r["seed"]) for r in trials if r.get("seed", "").lstrip("-").isdigit()})
-        traces = controller_traces(seeds or list(range(10)), noise)
+        # no seeds in the file (the paper's format): trial N as a session would draw it
+        traces = controller_traces(seeds or list(range(len(trials))), noise)
     except (InspectEnvError, KeyError) as exc:
         print(f"inspect-env teleop: error: {exc}", file=sys.stderr)
         return 2
     controller_s = convergence_times_s(traces)
-    print(build_report(trials, controller_s, path.name), end="")
+    print(build_report(trials, controller_s, path.name, same_seeds=bool(seeds)), end="")
     from inspect_env.evaluation.teleop_plot import write_plot
 
     png = path.with_name(path.stem + "_vs_controller.png")

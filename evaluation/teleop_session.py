@@ -58,6 +58,7 @@ class TrialEnd(StrEnum):
 
     DONE = "done"
     TERMINATED = "terminated"  # the env's own reason is written instead (lost view, ...)
+    AXIS_OFF_SURFACE = "optical axis off the surface at SPACE"  # no true error to judge
     GAVE_UP = "given up by the operator"
     WINDOW_CLOSED = "window closed"
     INTERRUPTED = "interrupted"
@@ -174,6 +175,8 @@ class TeleopSession:
         """End the running trial (a no-op otherwise) and hand its record to ``on_record``."""
         if self.phase is not Phase.RUNNING:
             return
+        if how is TrialEnd.DONE and not math.isfinite(float(self.info["error_deg"])):
+            how = TrialEnd.AXIS_OFF_SURFACE  # SPACE with the axis past the plate's edge
         wall, sim = self.elapsed()
         factor = sim / wall if wall > 0 else 1.0
         rec = TrialRecord(

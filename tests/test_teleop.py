@@ -2,6 +2,9 @@
 
 import csv
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -144,6 +147,25 @@ def test_losing_the_surface_is_a_failed_trial_and_the_next_waits_for_enter():
     assert got[1][0].reason == TrialEnd.GAVE_UP.value and s.phase is Phase.FINISHED
 
 
+def test_space_with_the_axis_off_the_plate_is_a_failed_trial_with_its_reason(tmp_path):
+    s, clock, got = _session()
+    log = TR.TrialLog(tmp_path / "lab.csv")
+    s.on_record = log.append
+    s.press(KEY_ENTER)
+    s.press(ord("D"))  # slide sideways until the optical axis leaves the plate
+    for _ in range(900):
+        if math.isnan(_step(s, clock)["error_deg"]):
+            break
+    assert s.phase is Phase.RUNNING  # the depth ROI still sees the plate: not terminated
+    s.press(KEY_SPACE)
+    (rec,) = s.records
+    assert rec.end is TrialEnd.AXIS_OFF_SURFACE and not rec.success
+    with (tmp_path / "lab.csv").open() as f:
+        (row,) = list(csv.DictReader(f))
+    assert row["outcome"] == "failed" and row["reason"] == TrialEnd.AXIS_OFF_SURFACE.value
+    assert row["final_error_deg"] == "" and row["success"] == "0"
+
+
 def test_assisted_trial_aligns_without_tilt_keys():
     s, clock, got = _session(assist=True)
     s.press(KEY_ENTER)
@@ -239,6 +261,27 @@ def test_report_compares_trials_with_table_one_and_the_controller(tmp_path, caps
     bad.write_text("not,a,trials,file\n")
     assert main(["--report", str(bad)]) == 2
     assert "not a trials file" in capsys.readouterr().err
+
+
+def test_report_of_a_times_only_file_needs_no_display_and_claims_no_accuracy(tmp_path):
+    """The paper's own format (``trial,time_s``) holds no accuracy: none is claimed; and the
+    report opens no window, so it runs where there is no display, importing no viewer."""
+    path = tmp_path / "paper_format.csv"
+    path.write_text("trial,time_s\n1,8.5\n2,7.0\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    code = (
+        "import sys; from inspect_env.cli import main; "
+        f"rc = main(['teleop', '--report', {str(path)!r}]); "
+        "assert not {'inspect_env.evaluation.teleop_view', 'mujoco.viewer', 'glfw'} & "
+        "set(sys.modules), 'a viewer module was imported'; raise SystemExit(rc)"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 0, done.stderr
+    assert "| paper_format.csv: trials | 2 | 7.75 |" in done.stdout
+    assert "not recorded (times only)" in done.stdout and "within 1 deg" not in done.stdout
+    assert "controller, seeds 0-1 |" in done.stdout and "these trials (times only)" in done.stdout
 
 
 def test_without_a_display_it_says_so_and_leaves_no_log(tmp_path, monkeypatch, capsys):

@@ -88,7 +88,8 @@ def has_display() -> bool:
 
 
 def _teleop(argv: list[str]) -> int:
-    if not has_display() and not any(a in ("-h", "--help") for a in argv):
+    no_window = any(a in ("-h", "--help") or a.startswith("--report") for a in argv)
+    if not has_display() and not no_window:
         # checked before MuJoCo's viewer starts, so no GLFW error and no MUJOCO_LOG.TXT
         print(
             "inspect-env teleop: needs a display for the MuJoCo viewer window (DISPLAY and "
