@@ -311,7 +311,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="inspect-env compare",
         description="Compare finished inspect-env eval runs: per scenario the metrics of each "
-        "and the paired difference against the first run on shared seeds, with a 95 %% "
+        "and the paired difference against the first run on shared seeds, with a 95 % "
         "bootstrap interval; overlaid plots.",
         formatter_class=HelpFormatter,
     )
@@ -340,8 +340,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _check_overlap(runs: dict[str, dict[str, dict]]) -> None:
+    """``ConfigError`` naming each run's scenarios when no scenario is in two of them."""
+    names = dict.fromkeys(n for run in runs.values() for n in run)
+    if not any(sum(n in run for run in runs.values()) >= 2 for n in names):
+        each = "; ".join(f"{label}: {', '.join(run) or 'none'}" for label, run in runs.items())
+        raise ConfigError(f"no scenario is in two of the runs ({each}): nothing to compare")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``inspect-env compare``: 0, or 2 on bad input (nothing written)."""
+    """Entry point of ``inspect-env compare``: 0, or 2 on bad input, including runs with no
+    scenario in common (nothing written)."""
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:
@@ -350,6 +359,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         folders = expand_runs(args.runs)
         if len(folders) < 2:
             raise ConfigError(f"need at least two runs to compare, found {len(folders)}")
+        _check_overlap({label: load_run(folder) for label, folder in folders.items()})
         out = args.out or Path("results") / time.strftime("compare-%Y%m%d-%H%M%S")
         target = out.resolve()
         if any(target == f or target in f.parents for f in folders.values()):

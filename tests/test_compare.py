@@ -69,6 +69,23 @@ def test_compare_refuses_bad_input_and_writes_nothing(two_policies: Path, tmp_pa
     assert not out.exists() and (two_policies / "admittance" / "report.md").is_file()
 
 
+def test_runs_with_no_scenario_in_common_are_refused_and_nothing_is_written(tmp_path, capsys):
+    for run, scenario, policy in (("a", "paper-15", "admittance"), ("b", "paper-40", "other")):
+        (tmp_path / run / scenario).mkdir(parents=True)
+        (tmp_path / run / scenario / "results.json").write_text(json.dumps({"policy": policy}))
+    out = tmp_path / "never"
+    assert cli(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "no scenario is in two of the runs (admittance: paper-15; other: paper-40)" in err
+    assert not out.exists()
+
+
+def test_compare_help_prints_a_plain_percent_sign(capsys) -> None:
+    assert cli(["compare", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert "95 % bootstrap" in text and "%%" not in text
+
+
 def test_paired_difference_on_known_numbers() -> None:
     base = {0: 5.0, 1: 6.0, 2: 7.0, 3: 8.0, 4: math.inf, 9: 1.0}
     other = {0: 3.0, 1: 4.0, 2: 5.0, 3: 6.0, 4: 2.0, 5: 2.0}
