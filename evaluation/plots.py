@@ -31,6 +31,7 @@ from inspect_env.evaluation import report as R  # noqa: E402
 from inspect_env.scene.scenarios import Scenario  # noqa: E402
 
 DPI = 110
+BAR_STYLE = {"color": "C0", "edgecolor": "black", "linewidth": 0.6}  # edges: adjacent bins apart
 FINAL_ERROR_AXIS_DEG = 3.0  # the histogram's range; larger errors pile up in the last bin
 REF_STYLE = {
     "color": "black",
@@ -120,14 +121,16 @@ def distributions(name: str, results: dict, path: Path) -> Path:
     conv = np.array([R.num(e["convergence_time_s"]) for e in eps])
     fig, (a, b) = plt.subplots(1, 2, figsize=(9.0, 3.6))
     top = FINAL_ERROR_AXIS_DEG
-    a.hist(np.clip(final[np.isfinite(final)], 0.0, top), bins=np.linspace(0.0, top, 31), color="C0")
+    a.hist(
+        np.clip(final[np.isfinite(final)], 0.0, top), bins=np.linspace(0.0, top, 31), **BAR_STYLE
+    )
     a.axvline(1.0, color="red", linestyle=":", label="success threshold 1 deg")
     a.set_xlabel(
         f"final error [deg] (last bin: >= {top:g}; {int(np.sum(~np.isfinite(final)))} NaN)"
     )
     a.set_ylabel("episodes")
     a.legend(fontsize=8)
-    b.hist(conv[np.isfinite(conv)], bins=20, color="C1")
+    b.hist(conv[np.isfinite(conv)], bins=20, **{**BAR_STYLE, "color": "C1"})
     b.set_xlabel(f"convergence time [s] ({int(np.sum(~np.isfinite(conv)))} never converged)")
     fig.suptitle(f"{name}: {len(eps)} episodes", fontsize=9)
     return _save(fig, path)

@@ -49,6 +49,7 @@ CSV_COLUMNS = (
 PAPER_CONVERGENCE_S = 6.0  # paper IV/V: "repeatable convergence of 6 s" from 30 deg
 PAPER_FINAL_ERROR_DEG = 0.4  # paper IV: mean of the last 10 samples, on hardware
 LOWER_BOUND_30_S = math.radians(30.0) / TASK.w_tilt_max_radps  # v_max / d caps the tilt rate
+MIN_N_SD_RATIO = 5  # converged episodes before the report divides sds (see _sd_ratio)
 RMS_LIMIT_DEG, CONVERGENCE_REL_LIMIT = 1.0, 0.15  # the MuJoCo-vs-1-DOF acceptance check
 
 
@@ -325,6 +326,20 @@ def _short_name(r: dict) -> str:
     return "controller" if r.get("policy") == "admittance" else "policy"
 
 
+def _sd_ratio(h_sd: float, c_sd: float, n: int) -> str:
+    """The ratio of the sds, where ``n`` converged episodes give an sd worth dividing by: the
+    sample sd's relative standard error is about 1 / sqrt(2 (n - 1)), 71 % at n = 2 and 35 %
+    at ``MIN_N_SD_RATIO``."""
+    if n < MIN_N_SD_RATIO:
+        return (
+            f"no ratio of the sds ({n} converged episode{'s' if n > 1 else ''}: too few for an "
+            f"sd; it needs >= {MIN_N_SD_RATIO})."
+        )
+    if c_sd == 0:
+        return "controller sd 0 (identical episodes)."
+    return f"{h_sd / c_sd:.1f} (sd)."
+
+
 def human_section(r: dict) -> list[str]:
     human = load_human_trials()
     tc = np.array([num(e["convergence_time_s"]) for e in r["episodes"]])
@@ -337,8 +352,7 @@ def human_section(r: dict) -> list[str]:
     return [
         f"- human-30, {who}: convergence {c_mean:.2f} s (sd {fmt(c_sd)} s, {ok.size}/{tc.size}"
         f" converged) vs the human mean {h_mean:.1f} s (sd {h_sd:.1f} s, n = {human.size}): "
-        f"ratio human / {who} {h_mean / c_mean:.2f} (means), "
-        + (f"{h_sd / c_sd:.1f} (sd)." if c_sd > 0 else "controller sd 0 (identical episodes)."),
+        f"ratio human / {who} {h_mean / c_mean:.2f} (means), " + _sd_ratio(h_sd, c_sd, ok.size),
         f"- vs the paper's controller (about {PAPER_CONVERGENCE_S:.0f} s from 30 deg): "
         f"{c_mean - PAPER_CONVERGENCE_S:+.2f} s; the v_max / d rate limit allows no less than "
         f"{LOWER_BOUND_30_S:.2f} s.",

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -62,12 +63,29 @@ def write_curves(
     csv.write_text(
         f"# {len(runs)} runs: {', '.join(str(r) for r in runs)}\n" + "\n".join(lines) + "\n"
     )
+    fig = curves_figure(d, title, baseline)
+    png = prefix.with_suffix(".png")
+    fig.savefig(png, dpi=80)
+    plt.close(fig)
+    return png
+
+
+def curves_figure(d: dict[str, np.ndarray], title: str = "", baseline: dict | None = None) -> Any:
+    """The 2 x 2 figure of :func:`read_runs`' table ``d``: the mean over the runs with their
+    min-max band, or, for a single run, that run's curve alone (no mean, no band, to claim)."""
+    import matplotlib.pyplot as plt
+
+    n_runs = d["timesteps"].shape[0]
+    steps, wall = d["timesteps"].mean(axis=0), d["wall_s"].mean(axis=0)
     fig, ax = plt.subplots(2, 2, figsize=(10, 6), layout="constrained")
     for row, (key, label) in enumerate(METRICS):
         for col, (x, xlabel) in enumerate(((steps, "env steps"), (wall / 60, "wall time [min]"))):
             a = ax[row, col]
-            a.plot(x, d[key].mean(0), "o-", label=f"mean of {len(runs)} seeds")
-            a.fill_between(x, d[key].min(0), d[key].max(0), alpha=0.25, label="min-max")
+            if n_runs > 1:
+                a.plot(x, d[key].mean(0), "o-", label=f"mean of {n_runs} seeds")
+                a.fill_between(x, d[key].min(0), d[key].max(0), alpha=0.25, label="min-max")
+            else:
+                a.plot(x, d[key][0], "o-", label="1 seed (no spread to show)")
             a.set(xlabel=xlabel, ylabel=label)
             if baseline is not None and np.isfinite(baseline.get(key, np.nan)):
                 a.axhline(baseline[key], ls="--", c="k", label="admittance law")
@@ -76,10 +94,7 @@ def write_curves(
     ax[0, 0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
-    png = prefix.with_suffix(".png")
-    fig.savefig(png, dpi=80)
-    plt.close(fig)
-    return png
+    return fig
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,62 @@
+"""The eval report's and plots' small honesty rules: no ratio of sds from too few episodes,
+histogram bars with edges, learning curves that claim no mean or band for one seed."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from inspect_env.evaluation import plots  # noqa: E402
+from inspect_env.evaluation import report as R  # noqa: E402
+from inspect_env.training.curves import curves_figure  # noqa: E402
+
+
+def _human(times_s: list[float]) -> dict:
+    return {"policy": "admittance", "episodes": [{"convergence_time_s": t} for t in times_s]}
+
+
+@pytest.mark.parametrize("n", [1, 2, R.MIN_N_SD_RATIO - 1])
+def test_no_ratio_of_sds_from_too_few_converged_episodes(n):
+    line = R.human_section(_human([5.0 + 0.1 * k for k in range(n)]))[0]
+    assert "(sd)." not in line and "identical episodes" not in line
+    assert f"no ratio of the sds ({n} converged episode" in line and "too few" in line
+
+
+def test_the_ratio_of_sds_is_given_from_enough_episodes():
+    times = [5.0 + 0.1 * k for k in range(R.MIN_N_SD_RATIO)]
+    line = R.human_section(_human(times))[0]
+    human_sd = float(R.load_human_trials().std(ddof=1))
+    assert f"{human_sd / np.std(times, ddof=1):.1f} (sd)." in line
+
+
+def test_distribution_bars_have_edges(tmp_path, monkeypatch):
+    figs = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figs.append(fig) or path)
+    eps = [{"final_error_deg": 0.1 * k, "convergence_time_s": 5.0 + 0.2 * k} for k in range(8)]
+    plots.distributions("randomised", {"episodes": eps}, tmp_path / "d.png")
+    for ax in figs[0].axes:
+        bars = [p for p in ax.patches if p.get_height() > 0]
+        assert bars and all(p.get_linewidth() > 0 and p.get_edgecolor()[3] > 0 for p in bars)
+        assert all(p.get_edgecolor()[:3] != p.get_facecolor()[:3] for p in bars)
+
+
+def _table(runs: int) -> dict[str, np.ndarray]:
+    evals = np.arange(4, dtype=float)
+    rows = np.stack([evals + k for k in range(runs)])
+    return {"timesteps": rows * 0 + evals * 1000, "wall_s": rows * 0 + evals * 60,
+            "success_rate": rows / 10, "median_convergence_s": 15 - rows}  # fmt: skip
+
+
+@pytest.mark.parametrize("runs", [1, 3])
+def test_curve_legend_and_band_say_what_the_seeds_support(runs):
+    fig = curves_figure(_table(runs))
+    labels = fig.axes[0].get_legend_handles_labels()[1]
+    bands = [c for ax in fig.axes for c in ax.collections]
+    if runs == 1:
+        assert labels == ["1 seed (no spread to show)"] and not bands
+    else:
+        assert labels == ["mean of 3 seeds", "min-max"] and len(bands) == 4
