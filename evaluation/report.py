@@ -438,7 +438,8 @@ def failures_section(name: str, r: dict) -> list[str]:
     if not bad:
         return [*lines, f"- {name}: every{finished} episode succeeded ({r['success_rule']})."]
     lines.append(
-        f"- {name}: {len(bad)} of {len(eps)}{finished} episodes failed ({r['success_rule']}); "
+        f"- {name}: {len(bad)} of {len(eps)}{finished and ' finished episodes'} failed "
+        f"({r['success_rule']}); "
         f"successes by surface: {by_surface(eps)}"
     )
     for e in bad[:20]:

@@ -162,7 +162,7 @@ def test_a_failing_episode_ends_the_same_with_one_and_two_workers(tmp_path, monk
         assert "| paper-40 | 0 (2 failed to run) | n/a |" in report
         assert not re.search(r"\bnan\b", report)
         assert "paper-40: seed 1 failed to run (1 try): RuntimeError: injected" in report
-        assert "paper-40: every" not in report and "paper-15: 2 of 2 episodes failed" in report
+        assert "paper-40: every" not in report and "paper-15: 2 of 2 failed" in report
     for name in ("paper-15", "paper-40"):
         a, b = (json.loads((outs[w] / name / "results.json").read_text()) for w in ("1", "2"))
         a.pop("provenance"), b.pop("provenance")
