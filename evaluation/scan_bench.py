@@ -5,6 +5,11 @@ Usage::
     python -m inspect_env.evaluation.scan_bench table POLICY=DIR [POLICY=DIR ...] [--out DIR]
     python -m inspect_env.evaluation.scan_bench trace [--policy P ...] [--seed S] [--out DIR]
 
+The figures go to ``--out`` (default ``results/scan_bench/``); a figure already there is not
+replaced unless ``--overwrite`` (so ``--out docs`` cannot silently replace the shipped ones:
+regenerating those is a deliberate ``--out docs --overwrite``). Exit 2 with a message when
+refused, before anything runs.
+
 ``table``: each ``DIR`` an ``inspect-env eval --out DIR`` folder of one policy (any of the scan
 scenarios: ``scan``, ``scan-slow``, ``scan-fast``, ``scan-r<R>``); prints one markdown table
 of the while-tracking metrics (``inspect_env.envs.metrics``) per scenario and policy, one per
@@ -21,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -217,18 +223,43 @@ def trace_plot(policies: list[str], seed: int, path: Path) -> Path:
     return path
 
 
+DEFAULT_OUT = Path("results") / "scan_bench"
+FIGURES = {"table": ("error_vs_speed.png", "error_vs_radius.png"), "trace": ("scan_trace.png",)}
+
+
+def _claim_figures(out: Path, names: tuple[str, ...], overwrite: bool) -> None:
+    """``ConfigError`` if a figure to be written already exists and ``overwrite`` is off."""
+    from inspect_env.core.errors import ConfigError
+
+    there = [name for name in names if (out / name).exists()]
+    if there and not overwrite:
+        verb = "exists" if len(there) == 1 else "exist"
+        raise ConfigError(
+            f"{', '.join(str(out / n) for n in there)} already {verb} (shipped figures, or an "
+            "earlier run's); choose another --out, or add --overwrite to replace them"
+        )
+    out.mkdir(parents=True, exist_ok=True)
+
+
 def main(argv: list[str] | None = None) -> int:
+    from inspect_env.core.errors import InspectEnvError
+
     p = argparse.ArgumentParser(prog="scan_bench", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
     t = sub.add_parser("table")
     t.add_argument("runs", nargs="+", metavar="POLICY=DIR")
-    t.add_argument("--out", type=Path, default=Path("."))
     tr = sub.add_parser("trace")
     tr.add_argument("--policy", nargs="+", default=["admittance", "admittance-curvature"])
     tr.add_argument("--seed", type=int, default=40000)
-    tr.add_argument("--out", type=Path, default=Path("."))
+    for q in (t, tr):
+        q.add_argument("--out", type=Path, default=DEFAULT_OUT, help=f"default {DEFAULT_OUT}")
+        q.add_argument("--overwrite", action="store_true", help="replace figures already there")
     args = p.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        _claim_figures(args.out, FIGURES[args.what], args.overwrite)
+    except InspectEnvError as exc:
+        print(f"scan_bench: error: {exc}", file=sys.stderr)
+        return 2
     if args.what == "trace":
         print(trace_plot(args.policy, args.seed, args.out / "scan_trace.png"))
         return 0

@@ -47,3 +47,19 @@ def test_load_and_figures(tmp_path):
     assert set(B._load(tmp_path)) == {"scan", "scan-r0.1"}
     assert B.plot_speed(_runs(), tmp_path / "s.png").stat().st_size > 0
     assert B.plot_radius(_runs(), tmp_path / "r.png").stat().st_size > 0
+
+
+def test_figures_already_there_are_not_replaced_without_overwrite(tmp_path, capsys):
+    run = tmp_path / "law"
+    for name, eps in _runs()["law"].items():
+        (run / name).mkdir(parents=True)
+        (run / name / "results.json").write_text(json.dumps({"scenario": name, "episodes": eps}))
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "error_vs_speed.png").write_bytes(b"shipped")
+    assert B.main(["table", f"law={run}", "--out", str(docs)]) == 2
+    assert "error_vs_speed.png already exists" in capsys.readouterr().err
+    assert (docs / "error_vs_speed.png").read_bytes() == b"shipped"
+    assert not (docs / "error_vs_radius.png").exists()
+    assert B.main(["table", f"law={run}", "--out", str(docs), "--overwrite"]) == 0
+    assert (docs / "error_vs_speed.png").read_bytes()[:4] == b"\x89PNG"
