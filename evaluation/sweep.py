@@ -16,7 +16,10 @@ Outputs in ``--out`` (default ``results/sweep-<timestamp>/``): ``sweep.json`` (t
 asked and its settings), ``episodes.jsonl`` (one line per finished episode: setting, seed,
 results.json record; appended and synced as each ends), ``sweep.csv`` and ``sweep.md`` (a row
 per setting: success, convergence, final error, overshoot and peak speed statistics, Pareto
-membership), ``sweep.png`` (convergence time against final error and against peak speed).
+membership), ``sweep.png`` (convergence time against final error and against peak speed),
+and ``provenance.json``: ``{"runs": [...]}``, one :mod:`inspect_env.core.provenance` record
+per invocation that ran episodes into the folder (a resumed sweep was made by several), each
+with ``complete``; ``sweep.md`` ends with the latest one's summary.
 
 Resuming: run the same command with the same ``--out``; the episodes already in
 ``episodes.jsonl`` are kept and only the others run, so none is lost or run twice (a line cut
@@ -47,7 +50,7 @@ from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
 from inspect_env.evaluation.sweep_store import Appender, open_store
 
-EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
+EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 NOMINAL = "nominal"
 # Columns of sweep.csv after the parameters: (column, summary key, statistic).
 STATS = (
@@ -382,8 +385,29 @@ def finish(out: Path, spec: SweepSpec, settings: list[dict], done: dict, plots: 
     return table
 
 
+def record_provenance(out: Path, prov: dict) -> list[dict]:
+    """Append ``prov`` to ``<out>/provenance.json``'s runs (atomically); returns the runs."""
+    path = out / "provenance.json"
+    runs: list[dict] = []
+    if path.is_file():
+        try:
+            runs = list(json.loads(path.read_text()).get("runs", []))
+        except (OSError, ValueError, AttributeError):
+            runs = []  # unreadable: this run's record starts a new list
+    runs.append(prov)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"runs": runs}, indent=2, default=str) + "\n")
+    tmp.replace(path)
+    return runs
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``inspect-env sweep``; exit codes as ``inspect-env eval``."""
+    """Entry point of ``inspect-env sweep``; exit codes as ``inspect-env eval`` (SIGTERM ends
+    it like Ctrl-C: the episodes so far are kept for a resume, exit 143)."""
+    from inspect_env.core.provenance import Provenance, summary_lines
+    from inspect_env.evaluation.harness import Terminated, terminate_as_interrupt
+
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:
@@ -400,17 +424,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InspectEnvError as exc:
         print(f"inspect-env sweep: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    # image-free only (_spec refuses image policies): nothing renders, no GL to record
+    prov = Provenance(["inspect-env", "sweep", *argv], gl=False)
+    gl = P.GL_NOT_USED
+    undo = terminate_as_interrupt()
     try:
         done, failures = run(spec, settings, out, backend)
-    except KeyboardInterrupt:
-        print(f"\ninterrupted: run the same command to resume {out}", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except KeyboardInterrupt as exc:
+        record_provenance(out, prov.as_dict(False, gl=gl))
+        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"\n{why}: run the same command to resume {out}", file=sys.stderr)
+        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
     finally:
-        if backend.ray_address == "local":
-            from inspect_env.evaluation import ray_backend
-
-            ray_backend.disconnect()
-    print(finish(out, spec, settings, done, not args.no_plots))
+        undo()
+        P.close_backend(backend)
+    complete = not failures and len(done) == len(settings) * spec.episodes
+    latest = prov.as_dict(complete, gl=gl)
+    record_provenance(out, latest)
+    table = finish(out, spec, settings, done, not args.no_plots)
+    with (out / "sweep.md").open("a") as f:
+        f.write("\n## Provenance (the latest run; every run: provenance.json)\n\n")
+        f.write("\n".join(summary_lines(latest)) + "\n")
+    print(table)
     for line in failures:
         print(f"inspect-env sweep: error: {line}", file=sys.stderr)
     print(f"results in {out}")

@@ -130,6 +130,14 @@ def test_a_sweep_writes_its_table_csv_and_one_row_per_episode(whole):
     assert csv_text[1].split(",")[2:4] == ["20.0", "0-0.02"]
 
 
+def test_a_sweep_records_its_provenance(whole):
+    (run,) = json.loads((whole / "provenance.json").read_text())["runs"]
+    assert run["command"].startswith("inspect-env sweep --param") and run["complete"] is True
+    assert run["versions"]["mujoco"] and run["machine"]["gl"]["backend"] == "none"
+    tail = (whole / "sweep.md").read_text().split("## Provenance")[1]
+    assert "- command: `inspect-env sweep --param" in tail and "complete" in tail
+
+
 def test_an_interrupted_sweep_resumes_with_no_episode_lost_or_run_twice(
     whole, tmp_path, monkeypatch
 ):
@@ -153,7 +161,10 @@ def test_an_interrupted_sweep_resumes_with_no_episode_lost_or_run_twice(
     rows = _rows(out)
     assert len(rows) == 6 and len(_by_key(rows)) == 6  # each episode exactly once
     assert _by_key(rows) == _by_key(_rows(whole))
-    assert (out / "sweep.md").read_text() == (whole / "sweep.md").read_text()
+    table = (out / "sweep.md").read_text().split("## Provenance")[0]
+    assert table == (whole / "sweep.md").read_text().split("## Provenance")[0]
+    runs = json.loads((out / "provenance.json").read_text())["runs"]
+    assert [r["complete"] for r in runs] == [False, True]  # the interrupted run, the resume
 
 
 def test_a_folder_with_another_sweep_is_refused(whole, capsys):
