@@ -158,7 +158,9 @@ class Backend:
     def describe(self) -> str:
         if self.ray_address is not None:
             return f"Ray cluster at {self.ray_address}"
-        return f"{self.workers} local worker{'s' if self.workers > 1 else ''}"
+        if self.workers == 1:
+            return "this process (1 worker)"
+        return f"{self.workers} local workers"
 
 
 def run_episodes(
@@ -216,8 +218,8 @@ def _run_here(
         release_worker_cache()
 
 
-GL_NOT_USED = {"backend": "none", "renderer": "not used: the image-free env renders nothing"}
-GL_UNKNOWN = {"backend": "unknown", "renderer": "unknown: no episode rendered"}
+GL_NOT_USED = {"backend": "none", "renderer": "the image-free env renders nothing"}
+GL_UNKNOWN = {"backend": "unknown", "renderer": "no episode came back to say"}
 
 
 def gl_of_run(image: bool, seen: Iterable[dict[str, str]]) -> dict[str, str]:
