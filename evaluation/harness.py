@@ -361,7 +361,11 @@ def terminate_as_interrupt() -> Callable[[], None]:
         raise Terminated
 
     previous = signal.signal(signal.SIGTERM, on_term)
-    return lambda: signal.signal(signal.SIGTERM, previous)
+
+    def undo() -> None:
+        signal.signal(signal.SIGTERM, previous)
+
+    return undo
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -166,7 +166,7 @@ class Backend:
 def run_episodes(
     backend: Backend,
     tasks: list[tuple[Any, tuple[EpisodeJob, int]]],
-    on_result: Callable[[Any, tuple[dict, Any]], None],
+    on_result: Callable[[Any, tuple[dict, Any, Any]], None],
     on_failure: Callable[[Any, Any], None],
 ) -> None:
     """Every ``(key, (job, seed))`` of ``tasks`` on ``backend``; results and failures by key."""
@@ -194,7 +194,7 @@ def run_episodes(
 
 def _run_here(
     tasks: list[tuple[Any, tuple[EpisodeJob, int]]],
-    on_result: Callable[[Any, tuple[dict, Any]], None],
+    on_result: Callable[[Any, tuple[dict, Any, Any]], None],
     on_failure: Callable[[Any, Any], None],
     attempts: int,
 ) -> None:

@@ -138,7 +138,7 @@ class Provenance:
         self.command = shlex.join(argv)
         self.started = datetime.now(UTC)
         self._t0 = time.monotonic()
-        self.static = {
+        self.static: dict[str, Any] = {
             "code": git_state(),
             "command": self.command,
             "cwd": os.getcwd(),
@@ -150,9 +150,9 @@ class Provenance:
         """JSON-friendly provenance: the facts above, start time, wall time so far, complete.
         ``gl``: the GL the run's rendering processes used, for ``machine.gl`` (a run whose
         workers render knows it only from them; the probe here would name this process's)."""
-        static = self.static
+        static: dict[str, Any] = dict(self.static)
         if gl is not None:
-            static = {**static, "machine": {**static["machine"], "gl": dict(gl)}}
+            static["machine"] = {**self.static["machine"], "gl": dict(gl)}
         return {
             **static,
             "started_utc": self.started.isoformat(timespec="seconds"),
