@@ -333,7 +333,11 @@ def run_policy(
     )
     jobs = [(job(sc.name), args.episodes or sc.default_episodes) for sc in scenarios]
     names = [sc.name for sc in scenarios]
-    outcome = parallel.run_eval(jobs, args.seed, out, policy.details, backend, prov)
+    try:
+        outcome = parallel.run_eval(jobs, args.seed, out, policy.details, backend, prov)
+    except InspectEnvError:  # outside any episode (a scenario's env, the Ray cluster): partial
+        R.finish(out, names, names, None if prov is None else prov.as_dict(complete=False))
+        raise
     if outcome.interrupted is not None:
         R.finish(out, names, names, outcome.provenance)
         raise outcome.interrupted
@@ -398,6 +402,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
         print(f"\n{why}: the finished episodes are in {out}", file=sys.stderr)
         code = EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+    except InspectEnvError as exc:
+        print(f"inspect-env eval: error: {exc}", file=sys.stderr)
+        code = EXIT_FAILED
     finally:
         undo()
         parallel.close_backend(backend)

@@ -172,6 +172,28 @@ def test_a_failing_episode_ends_the_same_with_one_and_two_workers(tmp_path, monk
     )
 
 
+def test_an_error_outside_the_episodes_is_one_line_and_a_partial_report(tmp_path, capsys):
+    from inspect_env.core.errors import ConfigError
+    from inspect_env.evaluation import parallel
+
+    real = parallel.make_env
+
+    def refuse_paper_40(job):
+        if job.scenario == "paper-40":
+            raise ConfigError("paper-40's env refused (injected)")
+        return real(job)
+
+    out = tmp_path / "o"
+    argv = ["--scenario", "paper-15", "paper-40", "--episodes", "1", "--duration", "0.5"]
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(parallel, "make_env", refuse_paper_40)
+        assert ev.main([*argv, "--workers", "1", "--no-plots", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "inspect-env eval: error: paper-40's env refused (injected)" in err
+    assert "Traceback" not in err
+    assert "PARTIAL" in (out / "report.md").read_text()
+
+
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_sigterm_ends_like_ctrl_c(tmp_path, workers):
     """SIGTERM to the whole process group, as ``timeout`` and schedulers send it: the partial
