@@ -16,12 +16,13 @@ from inspect_env.cli import main as cli
 from inspect_env.cli import real
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.evaluation import compare, harness
-from inspect_env.training import train
+from inspect_env.training import train, train_zoo
 
 PARSERS = {
     "eval": harness.build_parser,
     "compare": compare.build_parser,
-    "train": train.build_parser,
+    "train": train_zoo.build_parser,
+    "train --first-round": train.build_parser,
     "bridge": real._bridge_parser,
     "twin": real._twin_parser,
 }  # teleop's options are reworked under issue 20

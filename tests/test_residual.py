@@ -31,7 +31,8 @@ from inspect_env.training.residual import (
 torch.set_num_threads(1)
 
 TINY = (
-    "--timesteps 200 --n-envs 2 --vec dummy --eval-episodes 1 --eval-every 150 --eval-s 0.3 "
+    "--first-round --timesteps 200 --n-envs 2 --vec dummy --eval-episodes 1 --eval-every 150 "
+    "--eval-s 0.3 "
     "--episode-s 1 --learning-starts 50 --net-arch 8 --batch-size 16 --buffer-size 1000 "
     "--checkpoint-every 100 --name tiny --seed 3 --burn-in 100 --fade-deg 3 "
     "--bc-episodes 1 --bc-iterations 5 --bc-teacher theta_max_deg=6"
@@ -64,7 +65,7 @@ def test_tiny_training_writes_a_reproducible_run(tiny_model: Path) -> None:
     cfg = json.loads(run_config_path(tiny_model).read_text())
     assert cfg["residual"] and cfg["algorithm"] == "SAC" and cfg["seed"] == 3
     assert cfg["flags"]["timesteps"] == 200 and "stable_baselines3" in cfg["versions"]
-    assert cfg["command"].startswith("inspect-env train --timesteps 200")
+    assert cfg["command"].startswith("inspect-env train --first-round --timesteps 200")
     assert (out / "best.zip").is_file() and any((out / "checkpoints").iterdir())
     assert any((out / "tb").rglob("events.out.tfevents*"))
     rows = (out / "eval.csv").read_text().splitlines()
@@ -275,5 +276,5 @@ def test_timesteps_below_learning_starts_warns(capsys) -> None:
 )
 def test_bad_train_flags_are_refused_before_anything_runs(flags, message, tmp_path, capsys):
     out = tmp_path / "never"
-    assert train.main([*flags, "--out", str(out)]) == 2
+    assert train.main(["--first-round", *flags, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err and not out.exists()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -158,19 +159,101 @@ def test_curves_aggregate_runs(tmp_path):
     assert got["median_convergence_s_min"] == 3.0
 
 
-def test_rl_zoo3_trains_with_our_file(tmp_path):
-    # find, not import: importing rl_zoo3 patches Gymnasium's TimeLimit process-wide (it adds
-    # "TimeLimit.truncated" to infos), which would leak into the other tests of this worker
+@pytest.fixture(scope="module")
+def zoo_run(tmp_path_factory) -> Path:
+    """A tiny ``python -m rl_zoo3.train`` run of the shipped residual file (a subprocess: importing
+    rl_zoo3 patches Gymnasium's TimeLimit process-wide, which would leak into other tests)."""
     if importlib.util.find_spec("rl_zoo3") is None:
-        pytest.skip("rl_zoo3 not installed (pip install -e .[zoo])")
+        pytest.skip("rl_zoo3 not installed (pip install -e .[rl])")
+    logs = tmp_path_factory.mktemp("zoo")
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env",
            "InspectSurfaceLite-v0", "--gym-packages", "inspect_env", "--conf-file",
-           str(HP / "ppo.yml"), "-n", "128", "--eval-freq", "-1", "--log-folder",
-           str(tmp_path), "--seed", "1", "--hyperparams", "n_envs:2", "n_steps:64",
+           str(HP / "ppo_residual.yml"), "-n", "128", "--eval-freq", "-1", "--log-folder",
+           str(logs), "--seed", "1", "--hyperparams", "n_envs:2", "n_steps:64",
            "batch_size:64"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert list(tmp_path.glob("ppo/InspectSurfaceLite-v0_*/InspectSurfaceLite-v0.zip"))
+    (model,) = logs.glob("ppo/InspectSurfaceLite-v0_*/InspectSurfaceLite-v0.zip")
+    return model
+
+
+def test_rl_zoo3_model_loads_with_the_wrapper_of_its_file(zoo_run):
+    """The settings rl-zoo3 leaves beside the model (ENV/config.yml, args.yml) name PolicyIO:
+    the loaded policy acts as the SB3 model does behind that wrapper."""
+    loaded = load_model(zoo_run)
+    assert loaded.algorithm == "PPO" and loaded.io is not None and loaded.io.mode == "residual"
+    assert loaded.run_config["env_id"] == "InspectSurfaceLite-v0"
+    assert loaded.run_config["seed"] == 1 and loaded.residual.scale == 0.3
+    policy = ModelPolicy(loaded)
+    model = sb3.PPO.load(str(zoo_run), device="cpu")
+    env = gym.make("InspectSurfaceLite-v0", perception_model="surrogate")
+    wrapped = PolicyIO(
+        gym.make("InspectSurfaceLite-v0", perception_model="surrogate"), **loaded.io.as_dict()
+    )
+    obs, _ = env.reset(seed=7)
+    vec, _ = wrapped.reset(seed=7)
+    policy.reset()
+    for _ in range(5):
+        a = policy.act(obs)
+        raw = model.predict(vec, deterministic=True)[0]
+        inner = wrapped.env
+        want = compose_action(
+            inner._base_action, residual_action(raw, loaded.io), inner.config, inner._gate
+        )
+        np.testing.assert_array_equal(a, want)
+        obs = env.step(a)[0]
+        vec = wrapped.step(raw)[0]
+    env.close()
+    wrapped.close()
+
+
+def test_rl_zoo3_model_evaluates_in_inspect_env_eval(zoo_run, tmp_path):
+    from inspect_env.evaluation import harness
+
+    out = tmp_path / "res"
+    argv = ["--policy", str(zoo_run), "--scenario", "randomised", "--episodes", "1",
+            "--duration", "0.5", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
+    harness.main(argv)
+    (results,) = out.rglob("results.json")
+    assert "InspectSurfaceLite-v0.zip" in results.read_text()
+
+
+def _zoo_copy(zoo_run: Path, tmp_path: Path, edit) -> Path:
+    run = tmp_path / "run"
+    shutil.copytree(zoo_run.parent, run)
+    config = run / "InspectSurfaceLite-v0" / "config.yml"
+    config.write_text(edit(config.read_text()))
+    return run / "InspectSurfaceLite-v0.zip"
+
+
+def test_rl_zoo3_model_with_normalised_observations_is_refused(zoo_run, tmp_path):
+    path = _zoo_copy(zoo_run, tmp_path, lambda t: t.replace("norm_obs=False", "norm_obs=True"))
+    with pytest.raises(ModelError, match="normalised observations"):
+        load_model(path)
+
+
+def test_rl_zoo3_model_without_policy_io_is_refused(zoo_run, tmp_path):
+    path = _zoo_copy(zoo_run, tmp_path, lambda t: t.replace("policy_io.PolicyIO", "x.Other"))
+    with pytest.raises(ModelError, match="without the inspect_env.training.policy_io.PolicyIO"):
+        load_model(path)
+
+
+def test_rl_zoo3_best_model_finds_the_settings_of_its_run(zoo_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(zoo_run.parent, run)
+    shutil.copy(run / "InspectSurfaceLite-v0.zip", run / "best_model.zip")
+    assert zoo.zoo_settings_folder(run / "best_model.zip") == run / "InspectSurfaceLite-v0"
+    assert load_model(run / "best_model.zip").io.mode == "residual"
+
+
+def test_rl_zoo3_settings_are_read_without_constructing_python_objects(tmp_path):
+    folder = tmp_path / "m"
+    folder.mkdir()
+    (tmp_path / "m.zip").write_bytes(b"")
+    (folder / "args.yml").write_text("algo: ppo\n")
+    (folder / "config.yml").write_text("!!python/object/apply:os.system [echo hi]\n")
+    with pytest.raises(ConfigError, match="not readable"):
+        zoo.zoo_run_config(tmp_path / "m.zip")
 
 
 @pytest.mark.parametrize("name, mode", [("residual_ppo", "residual"), ("direct_ppo", "direct")])
@@ -180,3 +263,87 @@ def test_shipped_rl_policies_load_with_their_interface(name, mode):
     assert loaded.io is not None and loaded.io.mode == mode and loaded.algorithm == "PPO"
     assert path.stat().st_size < 2_000_000
     assert loaded.run_config["hyperparams"] and loaded.run_config["wall_time_s"] > 0
+
+
+# --- inspect-env train's defaults (issue 28) ----------------------------------------------------
+def test_train_without_flags_is_the_ppo_residual_file():
+    from inspect_env.training import train_zoo
+
+    assert not train.first_round([])
+    args, hp = train_zoo.parse_args([])
+    assert args.config == HP / "ppo_residual.yml" and args.algo == "ppo"
+    assert zoo.wrapper_options(hp, PolicyIO)["mode"] == "residual"
+    assert train.first_round(["--first-round"]) and train.first_round(["--config", "a.json"])
+
+
+def test_train_help_describes_the_yaml_path(capsys):
+    assert train.main(["--help"]) == 0
+    text = capsys.readouterr().out
+    assert "ppo_residual.yml" in text and "--eval-perception" in text and "--hyperparams" in text
+    assert "JSON file of these options" not in text and "--eval-s 8" not in text
+    assert "--first-round" in text
+    assert train.main(["--first-round", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "0.333333 " in text.replace(")", " ") and "0.33333333333333337" not in text
+
+
+@pytest.mark.parametrize(
+    "algo, hp, asked, planned, n_steps, noted",
+    [
+        ("ppo", {"n_envs": 8, "n_steps": 256, "batch_size": 256}, 1000, 1000, 125, True),
+        ("ppo", {"n_envs": 8, "n_steps": 256, "batch_size": 256}, 1001, 1008, 126, True),
+        ("ppo", {"n_envs": 8, "n_steps": 256}, 50_000, 51_200, 256, True),  # the shipped run
+        ("ppo", {"n_envs": 2, "n_steps": 64}, 256, 256, 64, False),
+        ("ppo", {"n_envs": 2, "n_steps": 64, "batch_size": 64}, 20, 20, 10, True),
+        ("sac", {"n_envs": 4}, 1001, 1004, None, True),
+        ("sac", {"n_envs": 4}, 1000, 1000, None, False),
+    ],
+)
+def test_timesteps_are_planned_in_whole_rollouts(algo, hp, asked, planned, n_steps, noted):
+    from inspect_env.training.train_zoo import plan_timesteps
+
+    got, note = plan_timesteps(algo, hp, asked)
+    assert got == planned and hp.get("n_steps") == n_steps and (note is not None) == noted
+    if algo == "ppo":  # a minibatch never larger than the rollout
+        assert hp.get("batch_size", 64) <= hp["n_steps"] * hp["n_envs"]
+
+
+def test_timesteps_under_one_rollout_train_exactly_that_many(tmp_path, capsys):
+    argv = ["--timesteps", "100", "--n-envs", "2", "--eval-every", "1000", "--eval-episodes",
+            "1", "--eval-s", "0.2", "--out", str(tmp_path), "--name", "t",
+            "--hyperparams", "n_epochs:1", "policy_kwargs:dict(net_arch=[8])"]  # fmt: skip
+    assert train.main(argv) == 0
+    cfg = json.loads((tmp_path / "seed0" / "t.json").read_text())
+    assert cfg["timesteps_trained"] == 100 and cfg["timesteps_asked"] == 100
+    assert cfg["hyperparams"]["n_steps"] == 50 and cfg["config_file"].endswith("ppo_residual.yml")
+    assert "100 env steps for 100 asked (n_steps 256 -> 50" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["ppo_residual.yml", "training/hyperparams/ppo.yml"])
+def test_shipped_files_resolve_by_name_from_any_folder(tmp_path, monkeypatch, name):
+    from inspect_env.training import train_zoo
+
+    monkeypatch.chdir(tmp_path)
+    args, _ = train_zoo.parse_args(["--config", name])
+    assert args.config == HP / Path(name).name and args.config.is_file()
+    (tmp_path / "ppo_residual.yml").write_text((HP / "ppo.yml").read_text())
+    assert train_zoo.resolve_config(Path("ppo_residual.yml")) == Path("ppo_residual.yml")
+
+
+def test_unknown_config_names_the_shipped_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert train.main(["--config", "nope.yml"]) == 2
+    err = capsys.readouterr().err
+    assert "nope.yml" in err and "ppo_residual.yml, sac_residual.yml" in err
+
+
+def test_hyperparams_readme_names_only_files_that_exist():
+    """Every repository path the README of the hyperparameter files names is there (an installed
+    path ``inspect_env/training/x`` is ``training/x`` in the checkout)."""
+    text = (HP / "README.md").read_text()
+    named = set(re.findall(r"`([\w./-]+/[\w.-]+\.(?:py|md|yml|zip|xml))`", text))
+    assert "inspect_env/envs/config.py" in named
+    for name in sorted(named):
+        for installed in ("training", "controllers", "evaluation", "models"):
+            name = name.replace(f"inspect_env/{installed}/", f"{installed}/")
+        assert (ROOT / name).is_file(), f"training/hyperparams/README.md names {name}"

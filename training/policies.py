@@ -7,7 +7,9 @@ stack is rebuilt exactly) inside it as ``RUN_CONFIG_ENTRY``; the same config is 
 beside it as ``<name>.json`` for people to read. A ``<name>.json`` beside the zip takes
 precedence (so a config can be edited without repacking); without either, a model is a plain
 (non-residual) policy, and a model that observes ``base_action`` (a residual one) is refused
-with a message naming the missing file. A run config with ``"policy_io"``
+with a message naming the missing file. A model saved by ``python -m rl_zoo3.train`` with one
+of our hyperparameter files has its run config built from the ``config.yml`` and ``args.yml``
+rl-zoo3 leaves beside it (``ENV.zip`` and ``ENV/``). A run config with ``"policy_io"``
 (``inspect-env train --config FILE.yml``) is a model behind
 :class:`inspect_env.training.policy_io.PolicyIO`: its observation is that module's scaled
 vector and its action the direct or residual map of the same config, rebuilt here from the JSON.
@@ -42,7 +44,7 @@ from numpy.typing import NDArray
 
 from inspect_env.controllers.admittance import AdmittanceConfig
 from inspect_env.controllers.policy import AdmittancePolicy, Policy
-from inspect_env.core.errors import InspectEnvError, ModelError
+from inspect_env.core.errors import ConfigError, InspectEnvError, ModelError
 from inspect_env.envs.observation import ObservationConfig, observation_space
 from inspect_env.training.policy_io import (
     PolicyIOConfig,
@@ -61,6 +63,7 @@ from inspect_env.training.residual import (
     residual_observation,
     residual_observation_space,
 )
+from inspect_env.training.zoo import zoo_run_config
 
 ALGORITHMS = ("SAC", "PPO")
 _ALGO_HINTS = (("clip_range", "PPO"), ("target_entropy", "SAC"))
@@ -111,7 +114,8 @@ def _parse_run_config(text: str | bytes, where: str) -> dict[str, Any]:
 
 def read_run_config(model_path: Path) -> dict[str, Any]:
     """The run config of ``model_path``: the ``.json`` beside it, else the copy inside the
-    zip, else {}; ``ModelError`` if unreadable."""
+    zip, else the settings ``rl_zoo3.train`` left beside it
+    (:func:`inspect_env.training.zoo.zoo_run_config`), else {}; ``ModelError`` if unreadable."""
     path = run_config_path(model_path)
     if path.is_file():
         try:
@@ -120,12 +124,15 @@ def read_run_config(model_path: Path) -> dict[str, Any]:
             raise ModelError(f"run config {path} is not readable: {exc}") from None
     try:
         with zipfile.ZipFile(model_path) as z:
-            if RUN_CONFIG_ENTRY not in z.namelist():
-                return {}
-            text = z.read(RUN_CONFIG_ENTRY)
+            text = z.read(RUN_CONFIG_ENTRY) if RUN_CONFIG_ENTRY in z.namelist() else None
     except (zipfile.BadZipFile, OSError):
         return {}  # _zip_data has already said what is wrong with the file
-    return _parse_run_config(text, f"{model_path}:{RUN_CONFIG_ENTRY}")
+    if text is not None:
+        return _parse_run_config(text, f"{model_path}:{RUN_CONFIG_ENTRY}")
+    try:
+        return zoo_run_config(model_path) or {}
+    except ConfigError as exc:
+        raise ModelError(str(exc)) from None
 
 
 def embed_run_config(model_path: Path, run_config: Mapping[str, Any]) -> None:

@@ -1,9 +1,16 @@
-"""``inspect-env train``: train a residual policy on top of the admittance law (SB3, CPU).
+"""``inspect-env train --first-round``: the first-round residual on top of the admittance law.
 
 Usage::
 
-    inspect-env train [--algo sac|ppo] [--timesteps N] [--n-envs K] [--seed S] [--out DIR]
-                      [--config FILE.json] [--reward KEY=W ...] [...]  (``--help`` lists all)
+    inspect-env train --first-round [--algo sac|ppo] [--timesteps N] [--n-envs K] [--seed S]
+                      [--out DIR] [--reward KEY=W ...] [--bc-* ...] [...]  (``--help`` lists all)
+    inspect-env train --config FILE.json [...]                 (the same options as JSON)
+
+``inspect-env train`` without these trains from an rl-zoo3 hyperparameter file, by default the
+recommended PPO residual (:mod:`inspect_env.training.train_zoo`); :func:`main` chooses the path.
+This one is the earlier set-up, kept as a labelled option (``models/policies/residual_sac_bc.zip``
+was trained so): the env's Dict observation, SAC or PPO with flags, the behaviour-cloning warm
+start (``--bc-*``).
 
 Env: ``InspectSurfaceEnv(preset, include_depth=False)`` (image-free, ray-cast ROI) under
 :class:`inspect_env.training.residual.ResidualWrapper`, truncated by ``TimeLimit`` at
@@ -13,16 +20,15 @@ Seeds: env ``i`` of ``K`` resets episode ``j`` with ``seed + i + j K`` (training
 ``--eval-seed``, 10 000 by default) are never trained on. Every ``--eval-every`` steps the
 deterministic policy runs ``--eval-episodes`` episodes through the harness
 (``inspect_env.evaluation.harness``
-rollouts, ``inspect_env.envs.metrics`` definitions, the unmodified scene) and the metrics go to
-TensorBoard and ``eval.csv``; the best of these is kept as ``best.zip``.
+rollouts, ``inspect_env.envs.metrics`` definitions, the unmodified scene, pipeline perception)
+and the metrics go to TensorBoard and ``eval.csv``; the best of these is kept as ``best.zip``.
 
 Output in ``--out``: ``<name>.zip`` (final model) and ``<name>.json`` (run config: every flag,
 versions, seeds, wall time, the residual config; :mod:`inspect_env.training.policies` rebuilds the
 policy
 from it), ``best.zip``/``best.json``, ``checkpoints/``, ``tb/`` (TensorBoard), ``eval.csv`` and
-``<name>_curve.png``. A ``--config`` file holds the same options as JSON (flags override it);
-a ``--config FILE.yml`` is an rl-zoo3 hyperparameter file instead (``training/hyperparams/``:
-PPO and SAC, residual or without the base controller), trained by :mod:`training.train_zoo`.
+``<name>_curve.png``. A ``--config FILE.json`` holds the same options as JSON (flags override
+it).
 
 This module is the CLI and the wiring: the SB3 callbacks (burn-in, harness evaluation,
 checkpoints) are in :mod:`inspect_env.training.callbacks`, the actor's zero-residual start and the
@@ -192,7 +198,8 @@ def build_model(args: argparse.Namespace, venv: Any, out: Path):
         )
         start_at_zero_residual(model.actor, args.init_log_std)
         return model
-    n_steps = max(8, args.ppo_steps // args.n_envs)
+    # a budget under one rollout shortens the rollout (PPO trains whole ones)
+    n_steps = min(max(8, args.ppo_steps // args.n_envs), math.ceil(args.timesteps / args.n_envs))
     return sb3.PPO(
         "MultiInputPolicy",
         venv,
@@ -234,7 +241,7 @@ def make_run_config(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]
     """Everything needed to reproduce the run and rebuild its policy
     (``inspect_env.training.policies``)."""
     res = residual_config(args)
-    flags = {k: v for k, v in vars(args).items() if k != "config"}
+    flags = {k: v for k, v in vars(args).items() if k not in ("config", "first_round")}
     return {
         "format": "inspect-env-run/1",
         "algorithm": args.algo.upper(),
@@ -309,14 +316,16 @@ def _reward_item(text: str) -> tuple[str, float]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="inspect-env train",
-        description="Train a residual policy on top of the admittance law with "
-        "stable-baselines3 (CPU) on the image-free env; writes <out>/<name>.zip (the run config "
-        "inside it and beside it as <name>.json), best.zip, eval.csv, TensorBoard logs and a "
-        "training curve.",
+        prog="inspect-env train --first-round",
+        description="The first-round residual (kept as a labelled option; the recommended "
+        "training is inspect-env train, from a hyperparameter file): a residual policy on top "
+        "of the admittance law with stable-baselines3 (CPU) on the image-free env's Dict "
+        "observation; writes <out>/<name>.zip (the run config inside it and beside it as "
+        "<name>.json), best.zip, eval.csv, TensorBoard logs and a training curve.",
         formatter_class=HelpFormatter,
     )
     add = p.add_argument
+    add("--first-round", action="store_true", help="this path (implied by a JSON --config)")
     add("--config", type=Path, help="JSON file of these options (flags override it)")
     add("--algo", choices=("sac", "ppo"), default="sac", help="RL algorithm")
     add("--timesteps", type=int, default=45_000, help="env steps in all (default 45000)")
@@ -509,10 +518,11 @@ def train(args: argparse.Namespace, argv: list[str]) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``inspect-env train``; 0 on success, 2 on bad input. A ``--config`` file
-    ending in ``.yml``/``.yaml`` is an rl-zoo3 hyperparameter file: :mod:`training.train_zoo`."""
+    """Entry point of ``inspect-env train``; 0 on success, 2 on bad input. ``--first-round`` or
+    a JSON ``--config`` trains here; anything else is an rl-zoo3 hyperparameter file
+    (:mod:`inspect_env.training.train_zoo`, by default ``ppo_residual.yml``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if _yaml_config(argv):
+    if not first_round(argv):
         from inspect_env.training.train_zoo import main as zoo_main
 
         return zoo_main(argv)
@@ -528,12 +538,15 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _yaml_config(argv: list[str]) -> bool:
+def first_round(argv: list[str]) -> bool:
+    """Whether ``argv`` asks for this path: ``--first-round``, or a ``--config`` JSON file."""
     for i, arg in enumerate(argv):
+        if arg == "--first-round":
+            return True
         value = arg.partition("=")[2] if arg.startswith("--config=") else None
         if arg == "--config" and i + 1 < len(argv):
             value = argv[i + 1]
-        if value is not None and value.lower().endswith((".yml", ".yaml")):
+        if value is not None and value.lower().endswith(".json"):
             return True
     return False
 

@@ -1,23 +1,29 @@
-"""``inspect-env train --config FILE.yml``: train from an rl-zoo3 hyperparameter file.
+"""``inspect-env train``: train from an rl-zoo3 hyperparameter file (the default path).
 
 Usage::
 
-    inspect-env train --config training/hyperparams/ppo.yml [--env InspectSurfaceLite-v0]
+    inspect-env train [--config ppo_residual.yml] [--env InspectSurfaceLite-v0]
         [--algo ppo|sac] [--seed S [S ...]] [--timesteps N] [--out DIR] [--name NAME] [...]
 
+Without ``--config`` the recommended PPO residual (``ppo_residual.yml``) trains. A ``--config``
+that is not a file is looked up by name among the files shipped with the package
+(:func:`resolve_config`: ``training/hyperparams/``, installed as
+``inspect_env/training/hyperparams/``), so ``--config ppo.yml`` works from any folder.
 The file is the one rl-zoo3 reads (:mod:`inspect_env.training.zoo`); the algorithm comes from
-``--algo`` or
-the file name (``ppo*.yml``, ``sac*.yml``). Envs: ``gymnasium.make(env, **env_kwargs)`` under
-``Monitor`` and the file's ``env_wrapper`` (:class:`inspect_env.training.policy_io.PolicyIO`: the
-policy's
-scaled observation, and the direct or residual action); env ``i`` of ``K`` resets episode ``j``
+``--algo`` or the file name (``ppo*.yml``, ``sac*.yml``). ``--timesteps`` is met as closely as
+the algorithm's whole rollouts allow (:func:`plan_timesteps`). Envs:
+``gymnasium.make(env, **env_kwargs)`` under ``Monitor`` and the file's ``env_wrapper``
+(:class:`inspect_env.training.policy_io.PolicyIO`: the policy's scaled observation, and the
+direct or residual action); env ``i`` of ``K`` resets episode ``j``
 with seed ``seed + i + j K`` and refuses to reach ``--eval-seed``
 (``inspect_env.training.train.SeededResets``).
 
 Every ``--eval-every`` env steps the deterministic policy runs ``--eval-episodes`` episodes of
 ``--eval-s`` seconds (seeds from ``--eval-seed``, the selection seeds, never the held-out ones)
-through the harness' rollout and metrics, with ``--eval-perception`` (the surrogate by default:
-the curves are cheap; the held-out comparison uses ``inspect-env eval`` on the pipeline).
+through the harness' rollout and metrics, with ``--eval-perception``: the surrogate by default,
+like the training envs of the shipped files, so the curves are cheap; ``pipeline`` evaluates the
+curves on the depth image + estimator instead. The held-out comparison is ``inspect-env eval``,
+on the pipeline.
 
 Output, per seed in ``DIR/seed<S>/``: ``<name>.zip`` and ``<name>.json`` (the run config:
 file, hyperparameters, the policy interface, seeds, versions, wall time; loadable by
@@ -29,6 +35,7 @@ file, hyperparameters, the policy interface, seeds, versions, wall time; loadabl
 from __future__ import annotations
 
 import argparse
+import math
 import platform
 import sys
 import time
@@ -37,25 +44,104 @@ from typing import Any
 
 import gymnasium as gym
 
+from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
 EXIT_BAD_INPUT = 2
 ENV_IDS = ("InspectSurfaceLite-v0",)  # image-free: PolicyIO builds a vector observation
+HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"  # the shipped files
+DEFAULT_CONFIG = "ppo_residual.yml"  # the recommended set-up: PPO residual on the paper's law
+
+
+def shipped_configs() -> list[str]:
+    """File names of the hyperparameter files shipped with the package."""
+    return sorted(p.name for p in HYPERPARAMS.glob("*.yml"))
+
+
+def resolve_config(path: Path) -> Path:
+    """``path`` if it is a file; else the shipped file of that name (a bare name, or one under a
+    ``training/hyperparams/`` folder that is not here, e.g. the README's commands run outside a
+    checkout); else ``ConfigError`` naming the shipped files."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    shipped = HYPERPARAMS / path.name
+    by_name = path.parent == Path(".") or path.parent.parts[-2:] == ("training", "hyperparams")
+    if by_name and shipped.is_file():
+        return shipped
+    raise ConfigError(
+        f"--config {path}: no such file, and not a shipped hyperparameter file; shipped: "
+        f"{', '.join(shipped_configs())} (in {HYPERPARAMS})"
+    )
+
+
+def plan_timesteps(algo: str, hp: dict[str, Any], requested: int) -> tuple[int, str | None]:
+    """The env steps a run of ``requested`` steps trains, and a note when that differs.
+
+    SB3 counts steps in whole vector steps (``n_envs`` at a time), and PPO in whole rollouts of
+    ``n_steps x n_envs``: its ``learn`` collects rollouts until the count is reached, so a
+    budget smaller than one rollout used to train a whole one (1000 steps asked, 8 x 256 =
+    2048 trained). Here a budget smaller than one rollout shortens the rollout to
+    ``ceil(requested / n_envs)`` steps per env (``n_steps`` and, if larger, ``batch_size``
+    lowered in ``hp``); a larger budget keeps the file's ``n_steps`` (a hyperparameter) and
+    trains the next whole rollout count, which the note says."""
+    n_envs = int(hp.get("n_envs", 1))
+    per_env = math.ceil(requested / n_envs)
+    if algo != "ppo":
+        planned = per_env * n_envs
+        note = None if planned == requested else f"whole vector steps of {n_envs} envs"
+        return planned, note
+    n_steps = int(hp.get("n_steps", PPO_N_STEPS))
+    if per_env < n_steps:
+        hp["n_steps"] = per_env
+        if int(hp.get("batch_size", PPO_BATCH_SIZE)) > per_env * n_envs:
+            hp["batch_size"] = per_env * n_envs
+        planned = per_env * n_envs
+        note = f"n_steps {n_steps} -> {per_env}: a budget smaller than one PPO rollout"
+        if planned != requested:
+            note += f" (whole vector steps of {n_envs} envs)"
+        return planned, note
+    rollout = n_steps * n_envs
+    planned = math.ceil(requested / rollout) * rollout
+    note = None if planned == requested else f"whole PPO rollouts of {n_steps} x {n_envs} steps"
+    return planned, note
+
+
+PPO_N_STEPS, PPO_BATCH_SIZE = 2048, 64  # stable-baselines3's PPO defaults
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="inspect-env train --config FILE.yml", description=__doc__.split("\n")[0]
+        prog="inspect-env train",
+        description="Train a policy with stable-baselines3 (CPU) from an rl-zoo3 hyperparameter "
+        f"file; without --config the recommended PPO residual on the admittance law "
+        f"({DEFAULT_CONFIG}). Shipped files, found by name from any folder: "
+        f"{', '.join(shipped_configs())}. Trains on the env_kwargs of the file (the shipped "
+        "ones: the perception surrogate), evaluates the learning curves on the selection seeds "
+        "with --eval-perception, and writes DIR/seed<S>/<name>.zip and .json (loadable by "
+        "inspect-env eval --policy), best.zip, eval.csv, and DIR/curve.png and curve.csv.",
+        formatter_class=HelpFormatter,
     )
     add = p.add_argument
-    add("--config", type=Path, required=True, help="rl-zoo3 hyperparameter file (.yml)")
+    add(
+        "--config",
+        type=Path,
+        default=Path(DEFAULT_CONFIG),
+        help="rl-zoo3 hyperparameter file (.yml): a path, or the name of a shipped one",
+    )
     add("--env", default="InspectSurfaceLite-v0", choices=ENV_IDS, help="env id in the file")
-    add("--algo", choices=zoo.ALGOS, default=None, help="default: from the file name")
+    add("--algo", choices=zoo.ALGOS, default=None, help="algorithm; default: from the file name")
     add("--seed", type=int, nargs="+", default=[0], help="one training run per seed")
-    add("--timesteps", type=int, default=None, help="override the file's n_timesteps")
-    add("--n-envs", type=int, default=None, help="override the file's n_envs")
+    add(
+        "--timesteps",
+        type=int,
+        default=None,
+        help="env steps per seed; default: the file's n_timesteps (PPO trains whole rollouts: "
+        "a budget under one rollout shortens n_steps, a larger one rounds up to whole rollouts)",
+    )
+    add("--n-envs", type=int, default=None, help="training envs; default: the file's n_envs")
     add(
         "--hyperparams",
         nargs="*",
@@ -63,15 +149,34 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY:VALUE",
         help="override hyperparameters, as rl-zoo3's flag (e.g. n_steps:64 learning_starts:50)",
     )
-    add("--vec", choices=("dummy", "subproc"), default="dummy")
+    add(
+        "--vec",
+        choices=("dummy", "subproc"),
+        default="dummy",
+        help="envs in this process (dummy) or one process each (subproc)",
+    )
     add("--eval-seed", type=int, default=10_000, help="first evaluation (selection) seed")
-    add("--eval-episodes", type=int, default=10)
+    add("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     add("--eval-every", type=int, default=50_000, help="env steps between evaluations")
     add("--eval-s", type=float, default=15.0, help="evaluation episode length [s]")
-    add("--eval-perception", choices=("surrogate", "pipeline"), default="surrogate")
-    add("--torch-threads", type=int, default=1)
-    add("--out", type=Path, default=Path("runs/zoo"))
-    add("--name", default="policy")
+    add(
+        "--eval-perception",
+        choices=("surrogate", "pipeline"),
+        default="surrogate",
+        help="perception of the learning-curve evaluations: the fast stand-in the shipped "
+        "files train on, or the depth image + estimator (about 6x slower); held-out results: "
+        "inspect-env eval, which uses the pipeline",
+    )
+    add("--torch-threads", type=int, default=1, help="torch CPU threads")
+    add("--out", type=Path, default=Path("runs/zoo"), help="output folder")
+    add("--name", default="policy", help="file name of the saved models, without .zip")
+    add(
+        "--first-round",
+        action="store_true",
+        help="train the first-round residual instead (Dict observation, SAC or PPO from flags "
+        "or a JSON file, behaviour-cloning warm start; its options: inspect-env train "
+        "--first-round --help)",
+    )
     return p
 
 
@@ -90,6 +195,7 @@ def algo_of(args: argparse.Namespace) -> str:
 
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
     args = build_parser().parse_args(argv)
+    args.config = resolve_config(args.config)
     args.algo = algo_of(args)
     hp = zoo.load_hyperparams(args.config, args.env, args.algo, zoo.overrides(args.hyperparams))
     if zoo.wrapper_options(hp, PolicyIO) is None:
@@ -110,6 +216,13 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
         hp["n_envs"] = args.n_envs
     if int(hp["n_timesteps"]) < 1 or int(hp.get("n_envs", 1)) < 1:
         raise ConfigError("n_timesteps and n_envs must be >= 1")
+    args.timesteps_asked = int(hp["n_timesteps"])
+    hp["n_timesteps"], note = plan_timesteps(args.algo, hp, args.timesteps_asked)
+    if note:
+        print(
+            f"inspect-env train: {hp['n_timesteps']} env steps for {args.timesteps_asked} "
+            f"asked ({note})"
+        )
     return args, hp
 
 
@@ -207,6 +320,7 @@ def run_config_of(args, hp, raw_hp, argv, seed) -> dict[str, Any]:
         "env": eval_env_kwargs(hp, "pipeline"),
         "config_file": str(args.config),
         "hyperparams": raw_hp,
+        "timesteps_asked": args.timesteps_asked,
         "seed": seed,
         "train_seeds": f"from {seed}, env i episode j: seed + i + j * n_envs",
         "eval_seeds": f"{args.eval_seed} .. {args.eval_seed + args.eval_episodes - 1}",
@@ -265,7 +379,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args, hp = parse_args(argv)
         raw_hp = {**zoo.read_yaml(args.config)[args.env], **zoo.overrides(args.hyperparams)}
-        raw_hp.update(n_timesteps=hp["n_timesteps"], n_envs=hp.get("n_envs", 1))  # as run
+        raw_hp.update(n_timesteps=args.timesteps_asked, n_envs=hp.get("n_envs", 1))  # as run
+        raw_hp.update({k: hp[k] for k in ("n_steps", "batch_size") if k in hp})  # as planned
     except SystemExit as exc:
         return int(exc.code or 0)
     except (InspectEnvError, TypeError, ValueError) as exc:

@@ -213,3 +213,104 @@ def normalize_kwargs(hp: dict[str, Any]) -> dict[str, Any] | None:
     if "gamma" in hp:
         kw["gamma"] = hp["gamma"]
     return kw
+
+
+# --- models saved by rl-zoo3 -------------------------------------------------------------------
+# python -m rl_zoo3.train leaves LOG/ALGO/ENV_N/ENV.zip (and best_model.zip) with the run's
+# settings beside it in LOG/ALGO/ENV_N/ENV/: config.yml (the hyperparameters as run) and args.yml
+# (its command-line arguments: algo, env, env_kwargs, seed, ...), written by yaml.dump of an
+# OrderedDict (a python/object tag, read here as a plain mapping, never constructed).
+ZOO_SETTINGS = ("config.yml", "args.yml")
+POLICY_IO_WRAPPER = "inspect_env.training.policy_io.PolicyIO"
+
+
+def _safe_loader() -> Any:
+    import yaml
+
+    class Loader(yaml.SafeLoader):
+        """SafeLoader that reads rl-zoo3's ``!!python/object/apply:collections.OrderedDict``
+        (a list of [key, value] pairs) as a dict; any other Python tag stays refused."""
+
+    def ordered(loader: Any, node: Any) -> dict[str, Any]:
+        (pairs,) = loader.construct_sequence(node, deep=True)
+        return {k: v for k, v in pairs}
+
+    Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered)
+    return Loader
+
+
+def zoo_settings_folder(model_path: Path) -> Path | None:
+    """The folder of rl-zoo3's ``config.yml`` and ``args.yml`` for ``model_path``: ``ENV/``
+    beside ``ENV.zip``, or for another zip of the run (``best_model.zip``) the one such folder
+    beside it; None if there is none."""
+    model_path = Path(model_path)
+    own = model_path.with_suffix("")
+    if all((own / name).is_file() for name in ZOO_SETTINGS):
+        return own
+    try:
+        found = [
+            d
+            for d in model_path.parent.iterdir()
+            if d.is_dir() and all((d / name).is_file() for name in ZOO_SETTINGS)
+        ]
+    except OSError:
+        return None
+    return found[0] if len(found) == 1 else None
+
+
+def _wrapper_kwargs(spec: Any, name: str) -> dict[str, Any] | None:
+    """The kwargs of wrapper ``name`` in an ``env_wrapper`` entry (by name: nothing imported)."""
+    for item in spec if isinstance(spec, list) else [spec]:
+        if item == name:
+            return {}
+        if isinstance(item, dict) and name in item:
+            return dict(item[name] or {})
+    return None
+
+
+def zoo_run_config(model_path: Path) -> dict[str, Any] | None:
+    """The run config (``inspect_env.training.policies``' form) of a model that
+    ``rl_zoo3.train`` saved with one of our hyperparameter files, from the settings it left
+    beside the model (:func:`zoo_settings_folder`); None if there are none. ``ConfigError``
+    when they cannot be read or describe a model inspect-env cannot run as trained: no
+    ``PolicyIO`` wrapper, or observations normalised by ``VecNormalize`` (statistics that a
+    saved policy does not carry)."""
+    import yaml
+
+    folder = zoo_settings_folder(model_path)
+    if folder is None:
+        return None
+    try:
+        hp, args = (
+            yaml.load((folder / name).read_text(), Loader=_safe_loader()) for name in ZOO_SETTINGS
+        )
+    except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
+        raise ConfigError(f"rl-zoo3 settings in {folder} are not readable: {exc}") from None
+    if not isinstance(hp, dict) or not isinstance(args, dict):
+        raise ConfigError(f"rl-zoo3 settings in {folder}: expected mappings in {ZOO_SETTINGS}")
+    io = _wrapper_kwargs(hp.get("env_wrapper"), POLICY_IO_WRAPPER)
+    if io is None:
+        raise ConfigError(
+            f"{model_path} was trained by rl-zoo3 without the {POLICY_IO_WRAPPER} env_wrapper "
+            f"({folder / 'config.yml'}): train it with one of inspect-env's hyperparameter files"
+        )
+    norm = hp.get("normalize", False)
+    if isinstance(norm, str):
+        norm = parse_expression(norm, "normalize")
+    if norm is True or (isinstance(norm, dict) and norm.get("norm_obs", True)):
+        raise ConfigError(
+            f"{model_path} was trained with normalised observations (VecNormalize, "
+            f"{folder / 'config.yml'}), whose running statistics a saved policy does not carry; "
+            'train with normalize: "dict(norm_obs=False, norm_reward=True)" as the shipped files'
+        )
+    return {
+        "format": "rl-zoo3",
+        "algorithm": str(args.get("algo", "")).upper() or None,
+        "policy_io": io,
+        "env_id": args.get("env"),
+        "env": {**(hp.get("env_kwargs") or {}), **(args.get("env_kwargs") or {})},
+        "hyperparams": hp,
+        "seed": args.get("seed"),
+        "config_file": args.get("conf_file"),
+        "zoo_settings": str(folder),
+    }

@@ -1,7 +1,8 @@
 """Help text of the ``inspect-env`` subcommands: every option shows its default.
 
 ``HelpFormatter`` appends ``(default: X)`` to an option's help unless the help already names its
-default or the option has none (a flag that is off, a value that is unset).
+default or the option has none (a flag that is off, a value that is unset); a float default
+is shown to 6 significant digits (0.333333, not 0.33333333333333337).
 """
 
 from __future__ import annotations
@@ -17,5 +18,6 @@ class HelpFormatter(argparse.HelpFormatter):
         default = action.default
         unset = default is None or default is False or default is argparse.SUPPRESS
         if action.option_strings and "default" not in text and not unset and default != []:
-            text += " (default: %(default)s)"
+            shown = f"{default:.6g}" if isinstance(default, float) else "%(default)s"
+            text += f" (default: {shown})"
         return text
