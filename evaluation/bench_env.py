@@ -33,6 +33,10 @@ def bench_anchor(steps: int, seed: int = 0) -> dict[str, float]:
     """Pusher-v5 with a (240, 424) depth render after every step."""
     import gymnasium as gym
 
+    from inspect_env.core.extras import require
+
+    require("bench", "inspect-env bench env's Pusher-v5 anchor")
+
     width, height = ANCHOR_SHAPE
     env = gym.make("Pusher-v5", render_mode="depth_array", width=width, height=height)
     env.action_space.seed(seed)

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up a checkout (idempotent): Debian's libusb (open3d needs it), a venv in .venv, torch, then
-# the package with its dev, real, video and zoo extras. Prints one line per step; pip's full output
-# goes to .venv/setup.log (its last lines are printed if a step fails).
+# the package with every extra (rl, bench, real, video, ray, dev), each package at the version
+# constraints.txt pins (what the bit-exact results were made with). Prints one line per step;
+# pip's full output goes to .venv/setup.log (its last lines are printed if a step fails).
 #
 # torch: without an NVIDIA GPU the CPU build, from PyTorch's CPU wheel index where that index
 # is reachable (a plain install of torch on Linux pulls the CUDA build, gigabytes), else from the
@@ -9,7 +10,8 @@
 # index with TORCH_INDEX_URL; an installed torch of the pinned version is kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-TORCH_VERSION=2.13.0
+TORCH_VERSION=$(sed -n 's/^torch==//p' constraints.txt)  # the one pin, in constraints.txt
+EXTRAS=rl,bench,real,video,ray,dev
 TORCH_CPU_INDEX="${TORCH_INDEX_URL:-https://download.pytorch.org/whl/cpu}"
 PIP=(.venv/bin/python -m pip --disable-pip-version-check)
 LOG=.venv/setup.log
@@ -68,6 +70,6 @@ else
   step "torch $TORCH_VERSION ($TORCH_CPU_INDEX unreachable: the default index)" \
     "${PIP[@]}" install "torch==$TORCH_VERSION"
 fi
-step "inspect-env and its dependencies (.[dev,real,video,zoo])" \
-  "${PIP[@]}" install -e ".[dev,real,video,zoo]"
+step "inspect-env and its dependencies (.[$EXTRAS], pinned by constraints.txt)" \
+  "${PIP[@]}" install -c constraints.txt -e ".[$EXTRAS]"
 echo "setup: done; $(.venv/bin/inspect-env --version), torch $(.venv/bin/python -c 'import torch; print(torch.__version__)')"

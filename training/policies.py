@@ -45,6 +45,7 @@ from numpy.typing import NDArray
 from inspect_env.controllers.admittance import AdmittanceConfig
 from inspect_env.controllers.policy import AdmittancePolicy, Policy
 from inspect_env.core.errors import ConfigError, InspectEnvError, ModelError
+from inspect_env.core.extras import require
 from inspect_env.envs.observation import ObservationConfig, observation_space
 from inspect_env.training.policy_io import (
     PolicyIOConfig,
@@ -278,6 +279,7 @@ def check_record_before_unpickling(
 
 
 def _sb3_load(path: Path, algorithm: str | None, data: dict[str, Any]) -> tuple[Any, str]:
+    require("rl", f"policy {path} (a stable-baselines3 model)")
     import stable_baselines3 as sb3
 
     if algorithm is not None and algorithm not in ALGORITHMS:

@@ -56,6 +56,7 @@ from inspect_env.controllers.policy import AdmittancePolicy
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.config import from_mapping
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.core.extras import require
 from inspect_env.core.provenance import Provenance
 from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
@@ -522,6 +523,8 @@ def main(argv: list[str] | None = None) -> int:
     a JSON ``--config`` trains here; anything else is an rl-zoo3 hyperparameter file
     (:mod:`inspect_env.training.train_zoo`, by default ``ppo_residual.yml``)."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    if not {"-h", "--help"} & set(argv):
+        require("rl", "inspect-env train")
     if not first_round(argv):
         from inspect_env.training.train_zoo import main as zoo_main
 

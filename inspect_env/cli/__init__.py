@@ -7,6 +7,8 @@ import os
 import sys
 from importlib import metadata
 
+from inspect_env.core.errors import MissingExtraError
+
 USAGE = """usage: inspect-env [--version] [--help] COMMAND [ARGS]
 
 Commands:
@@ -146,7 +148,11 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    return COMMANDS[command](rest)
+    try:
+        return COMMANDS[command](rest)
+    except MissingExtraError as exc:  # an optional part is not installed: say which, one line
+        print(f"inspect-env {command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

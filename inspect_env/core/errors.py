@@ -33,3 +33,8 @@ class BridgeError(InspectEnvError):
 
 class SafetyStop(BridgeError):
     """The safety supervisor stopped the arm; the message says which check tripped."""
+
+
+class MissingExtraError(InspectEnvError, ImportError):
+    """A command needs an optional extra that is not installed (:mod:`inspect_env.core.extras`);
+    the message is one line naming the extra and the install command."""
