@@ -16,6 +16,13 @@ not answer a TCP connect within ``CONNECT_TIMEOUT_S`` is refused before Ray is a
 connect retries for a minute or more).
 
 Every node needs the same install of inspect-env (the tasks import it by name).
+
+Token authentication (Ray >= 2.61 turns it on for every cluster; 2.52-2.60 with
+``RAY_AUTH_MODE=token``): ``ray start`` refuses without a token, and every node and every
+client (this module, in ``inspect-env eval --ray``) needs the same one, from ``~/.ray/auth_token``
+(``ray get-auth-token --generate`` makes it), ``RAY_AUTH_TOKEN_PATH`` or ``RAY_AUTH_TOKEN``. A
+client without it is refused with :data:`TOKEN_HINT`. ``--ray local`` makes its own token.
+The cluster commands: ``docs/cluster.md``.
 """
 
 from __future__ import annotations
@@ -28,6 +35,11 @@ from typing import Any
 from inspect_env.core.errors import ConfigError
 
 INSTALL_HINT = "pip install 'inspect-env[ray]'  (or: pip install 'ray>=2.9')"
+TOKEN_HINT = (
+    "the cluster wants its authentication token, which this machine lacks: copy the head's "
+    "~/.ray/auth_token (`ray get-auth-token` there prints it) to ~/.ray/auth_token here, or point "
+    "RAY_AUTH_TOKEN_PATH at a copy (docs/cluster.md)"
+)
 CONNECT_TIMEOUT_S = 3.0
 
 
@@ -87,6 +99,8 @@ def connect(address: str | None, num_cpus: int | None = None) -> str:
         else:
             ray.init(address=address, **kwargs)
     except (ConnectionError, RuntimeError, ValueError) as exc:
+        if isinstance(exc, getattr(ray.exceptions, "AuthenticationError", ())):
+            raise ConfigError(f"--ray {address}: {TOKEN_HINT}") from None
         hint = (
             " (start one with 'ray start --head', or use --ray local)" if address == "auto" else ""
         )

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import secrets
 import signal
 import socket
 import subprocess
@@ -60,10 +61,18 @@ def _wait_for_cpus(address: str, n: int, timeout_s: float = 120) -> None:
 
 
 @pytest.fixture
-def cluster():
-    """``(address, start_second_node)``: the head runs; each call adds a one-CPU node."""
+def cluster(monkeypatch):
+    """``(address, start_second_node)``: the head runs; each call adds a one-CPU node. The
+    cluster's token (Ray >= 2.61 refuses to start a cluster without one) is made for this test
+    in its temp dir and given to every process through ``RAY_AUTH_TOKEN_PATH``, as
+    docs/cluster.md says; the user's ``~/.ray/auth_token`` is neither read nor written."""
     pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'inspect-env[ray]'")
     temp = tempfile.mkdtemp(prefix="ray", dir="/tmp")  # short: Ray's socket paths must fit
+    token = Path(temp) / "auth_token"
+    token.write_text(secrets.token_hex(32))  # what `ray get-auth-token --generate` writes
+    token.chmod(0o600)
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(token))  # the nodes and the CLI inherit it
+    monkeypatch.delenv("RAY_AUTH_TOKEN", raising=False)
     port = _free_port()
     address = f"127.0.0.1:{port}"
     nodes = [_node("--head", f"--port={port}", "--include-dashboard=false", temp=temp)]
@@ -101,6 +110,13 @@ def _cli(*argv: str) -> int:
 
 def test_eval_and_sweep_on_two_nodes_lose_nothing_when_one_dies(cluster, tmp_path):
     address, second = cluster
+    # a client without the cluster's token is refused in one line that says where it goes
+    env = {k: v for k, v in os.environ.items() if k != "RAY_AUTH_TOKEN_PATH"}
+    env.update(HOME=str(tmp_path), MUJOCO_GL="egl")  # no ~/.ray/auth_token there
+    argv = [str(CLI), "eval", *EVAL, "--ray", address, "--out", str(tmp_path / "no")]
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "authentication token" in done.stderr, done.stderr
+    assert "docs/cluster.md" in done.stderr and not (tmp_path / "no").exists()
     serial, out = tmp_path / "serial", tmp_path / "ray"
     assert _cli("eval", *EVAL, "--workers", "1", "--out", str(serial)) == 0
     node = second()
