@@ -151,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return COMMANDS[command](rest)
     except MissingExtraError as exc:  # an optional part is not installed: say which, one line
-        print(f"inspect-env {command}: {exc}", file=sys.stderr)
+        text = str(exc)
+        named = text.startswith(f"inspect-env {command}")  # the message names the command
+        print(text if named else f"inspect-env {command}: {text}", file=sys.stderr)
         return 2
 
 
