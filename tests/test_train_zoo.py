@@ -72,23 +72,18 @@ def test_each_file_trains_and_writes_model_config_eval_and_curves(runs):
     assert two.startswith("# 2 runs")
 
 
-@pytest.mark.parametrize("stem", [p.stem for p in FILES])
-def test_saved_model_acts_as_in_training(runs, stem):
+def _acts_as_sb3_behind_policy_io(path: Path, loaded, seed: int, steps: int) -> None:
     """The loaded policy's actions equal the SB3 model's through the training wrapper."""
-    path = runs[stem] / "seed3" / "tiny.zip"
-    loaded = load_model(path)
-    policy = ModelPolicy(loaded)
-    io = loaded.io
-    algo = getattr(sb3, loaded.algorithm)
-    model = algo.load(str(path), device="cpu")
+    policy, io = ModelPolicy(loaded), loaded.io
+    model = getattr(sb3, loaded.algorithm).load(str(path), device="cpu")
     env = gym.make("InspectSurfaceLite-v0", perception_model="surrogate")
     wrapped = PolicyIO(
         gym.make("InspectSurfaceLite-v0", perception_model="surrogate"), **io.as_dict()
     )
-    obs, _ = env.reset(seed=5)
-    vec, _ = wrapped.reset(seed=5)
+    obs, _ = env.reset(seed=seed)
+    vec, _ = wrapped.reset(seed=seed)
     policy.reset()
-    for _ in range(10):
+    for _ in range(steps):
         a = policy.act(obs)
         raw = model.predict(vec, deterministic=True)[0]
         if io.mode == "direct":
@@ -103,6 +98,12 @@ def test_saved_model_acts_as_in_training(runs, stem):
         vec = wrapped.step(raw)[0]
     env.close()
     wrapped.close()
+
+
+@pytest.mark.parametrize("stem", [p.stem for p in FILES])
+def test_saved_model_acts_as_in_training(runs, stem):
+    path = runs[stem] / "seed3" / "tiny.zip"
+    _acts_as_sb3_behind_policy_io(path, load_model(path), seed=5, steps=10)
 
 
 def test_model_with_another_interface_is_refused(runs, tmp_path):
@@ -184,27 +185,7 @@ def test_rl_zoo3_model_loads_with_the_wrapper_of_its_file(zoo_run):
     assert loaded.algorithm == "PPO" and loaded.io is not None and loaded.io.mode == "residual"
     assert loaded.run_config["env_id"] == "InspectSurfaceLite-v0"
     assert loaded.run_config["seed"] == 1 and loaded.residual.scale == 0.3
-    policy = ModelPolicy(loaded)
-    model = sb3.PPO.load(str(zoo_run), device="cpu")
-    env = gym.make("InspectSurfaceLite-v0", perception_model="surrogate")
-    wrapped = PolicyIO(
-        gym.make("InspectSurfaceLite-v0", perception_model="surrogate"), **loaded.io.as_dict()
-    )
-    obs, _ = env.reset(seed=7)
-    vec, _ = wrapped.reset(seed=7)
-    policy.reset()
-    for _ in range(5):
-        a = policy.act(obs)
-        raw = model.predict(vec, deterministic=True)[0]
-        inner = wrapped.env
-        want = compose_action(
-            inner._base_action, residual_action(raw, loaded.io), inner.config, inner._gate
-        )
-        np.testing.assert_array_equal(a, want)
-        obs = env.step(a)[0]
-        vec = wrapped.step(raw)[0]
-    env.close()
-    wrapped.close()
+    _acts_as_sb3_behind_policy_io(zoo_run, loaded, seed=7, steps=5)
 
 
 def test_rl_zoo3_model_evaluates_in_inspect_env_eval(zoo_run, tmp_path):
