@@ -328,3 +328,12 @@ def test_hyperparams_readme_names_only_files_that_exist():
         for installed in ("training", "controllers", "evaluation", "models"):
             name = name.replace(f"inspect_env/{installed}/", f"{installed}/")
         assert (ROOT / name).is_file(), f"training/hyperparams/README.md names {name}"
+
+
+def test_a_first_round_option_without_first_round_says_how(tmp_path, capsys):
+    assert train.main(["--bc-episodes", "5", "--scale=0.3", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--bc-episodes, --scale: option(s) of the first-round residual" in err
+    assert "add --first-round" in err and not (tmp_path / "o").exists()
+    assert train.main(["--no-such-flag"]) == 2
+    assert "unrecognized arguments: --no-such-flag" in capsys.readouterr().err

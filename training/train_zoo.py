@@ -193,8 +193,24 @@ def algo_of(args: argparse.Namespace) -> str:
     )
 
 
+def _first_round_only(unknown: list[str]) -> list[str]:
+    """The options in ``unknown`` that the first-round path takes (an earlier command line)."""
+    from inspect_env.training.train import build_parser as first_round_parser
+
+    theirs = {o for a in first_round_parser()._actions for o in a.option_strings}
+    return [u.split("=")[0] for u in unknown if u.split("=")[0] in theirs]
+
+
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, unknown = parser.parse_known_args(argv)
+    if theirs := _first_round_only(unknown):
+        raise ConfigError(
+            f"{', '.join(theirs)}: option(s) of the first-round residual, not of the "
+            "hyperparameter-file path: add --first-round (inspect-env train --first-round --help)"
+        )
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     args.config = resolve_config(args.config)
     args.algo = algo_of(args)
     hp = zoo.load_hyperparams(args.config, args.env, args.algo, zoo.overrides(args.hyperparams))
