@@ -16,7 +16,7 @@ Commands:
   compare   compare finished eval runs: metrics and paired differences on shared seeds
   sweep     evaluate the controller over a grid or random sample of parameter settings
   teleop    a person aligns the camera in a window of its own, timed like Table I
-  train     train a residual policy with stable-baselines3
+  train     train a policy with stable-baselines3 (default: the PPO residual; the [rl] extra)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
   bench     benchmarks: controller, perception, env
