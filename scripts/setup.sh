@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up a checkout (idempotent): Debian's libusb (open3d needs it), a venv in .venv, torch, then
-# the package with every extra (rl, bench, real, video, ray, dev), each package at the version
+# the package with every extra (rl, bench, real, video, ray, data, dev), each package at the version
 # constraints.txt pins (what the bit-exact results were made with). Prints one line per step;
 # pip's full output goes to .venv/setup.log (its last lines are printed if a step fails).
 #
@@ -11,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 TORCH_VERSION=$(sed -n 's/^torch==//p' constraints.txt)  # the one pin, in constraints.txt
-EXTRAS=rl,bench,real,video,ray,dev
+EXTRAS=rl,bench,real,video,ray,data,dev
 TORCH_CPU_INDEX="${TORCH_INDEX_URL:-https://download.pytorch.org/whl/cpu}"
 PIP=(.venv/bin/python -m pip --disable-pip-version-check)
 LOG=.venv/setup.log

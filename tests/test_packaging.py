@@ -97,7 +97,9 @@ def test_every_module_but_the_training_ones_imports_without_torch(without_extras
 
 
 def test_each_env_id_resets_and_steps_without_torch(without_extras):
-    assert {"InspectSurface-v0", "InspectSurfaceLite-v0"} <= set(without_extras["envs"])
+    assert {f"InspectSurface{k}-v{v}" for k in ("", "Lite") for v in (0, 1)} <= set(
+        without_extras["envs"]
+    )
 
 
 def test_eval_runs_without_torch(without_extras):

@@ -45,7 +45,7 @@ def _tiny_run(path: Path, out: Path, seeds=("3",)) -> int:
 def test_shipped_files_are_valid_for_their_algorithm():
     assert {p.name for p in FILES} >= {"ppo.yml", "ppo_residual.yml", "sac_residual.yml"}
     for path in FILES:
-        hp = zoo.load_hyperparams(path, "InspectSurfaceLite-v0", path.stem.split("_")[0])
+        hp = zoo.load_hyperparams(path, "InspectSurfaceLite-v1", path.stem.split("_")[0])
         assert zoo.wrapper_options(hp, PolicyIO) is not None
 
 
@@ -76,9 +76,9 @@ def _acts_as_sb3_behind_policy_io(path: Path, loaded, seed: int, steps: int) -> 
     """The loaded policy's actions equal the SB3 model's through the training wrapper."""
     policy, io = ModelPolicy(loaded), loaded.io
     model = getattr(sb3, loaded.algorithm).load(str(path), device="cpu")
-    env = gym.make("InspectSurfaceLite-v0", perception_model="surrogate")
+    env = gym.make("InspectSurfaceLite-v1", perception_model="surrogate")
     wrapped = PolicyIO(
-        gym.make("InspectSurfaceLite-v0", perception_model="surrogate"), **io.as_dict()
+        gym.make("InspectSurfaceLite-v1", perception_model="surrogate"), **io.as_dict()
     )
     obs, _ = env.reset(seed=seed)
     vec, _ = wrapped.reset(seed=seed)
@@ -125,11 +125,11 @@ def _write(tmp_path: Path, text: str) -> Path:
 @pytest.mark.parametrize(
     "extra, env, algo, match",
     [
-        ("  n_epoch: 3\n", "InspectSurfaceLite-v0", "ppo", r"n_epoch.*valid keys"),
-        ("", "InspectSurface-v9", "ppo", "valid: InspectSurfaceLite-v0"),
-        ("  n_epochs: 3\n", "InspectSurfaceLite-v0", "sac", r"written for ppo.*valid algorithms"),
-        ("  policy_kwargs: \"__import__('os')\"\n", "InspectSurfaceLite-v0", "ppo", "only"),
-        ("  frame_stack: 2\n", "InspectSurfaceLite-v0", "ppo", "not supported"),
+        ("  n_epoch: 3\n", "InspectSurfaceLite-v1", "ppo", r"n_epoch.*valid keys"),
+        ("", "InspectSurface-v9", "ppo", "valid: InspectSurfaceLite-v1"),
+        ("  n_epochs: 3\n", "InspectSurfaceLite-v1", "sac", r"written for ppo.*valid algorithms"),
+        ("  policy_kwargs: \"__import__('os')\"\n", "InspectSurfaceLite-v1", "ppo", "only"),
+        ("  frame_stack: 2\n", "InspectSurfaceLite-v1", "ppo", "not supported"),
     ],
 )
 def test_bad_files_are_refused_with_the_valid_choices(tmp_path, extra, env, algo, match):
@@ -168,13 +168,13 @@ def zoo_run(tmp_path_factory) -> Path:
         pytest.skip("rl_zoo3 not installed (pip install -e .[rl])")
     logs = tmp_path_factory.mktemp("zoo")
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", "ppo", "--env",
-           "InspectSurfaceLite-v0", "--gym-packages", "inspect_env", "--conf-file",
+           "InspectSurfaceLite-v1", "--gym-packages", "inspect_env", "--conf-file",
            str(HP / "ppo_residual.yml"), "-n", "128", "--eval-freq", "-1", "--log-folder",
            str(logs), "--seed", "1", "--hyperparams", "n_envs:2", "n_steps:64",
            "batch_size:64"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert done.returncode == 0, done.stderr[-2000:]
-    (model,) = logs.glob("ppo/InspectSurfaceLite-v0_*/InspectSurfaceLite-v0.zip")
+    (model,) = logs.glob("ppo/InspectSurfaceLite-v1_*/InspectSurfaceLite-v1.zip")
     return model
 
 
@@ -183,7 +183,7 @@ def test_rl_zoo3_model_loads_with_the_wrapper_of_its_file(zoo_run):
     the loaded policy acts as the SB3 model does behind that wrapper."""
     loaded = load_model(zoo_run)
     assert loaded.algorithm == "PPO" and loaded.io is not None and loaded.io.mode == "residual"
-    assert loaded.run_config["env_id"] == "InspectSurfaceLite-v0"
+    assert loaded.run_config["env_id"] == "InspectSurfaceLite-v1"
     assert loaded.run_config["seed"] == 1 and loaded.residual.scale == 0.3
     _acts_as_sb3_behind_policy_io(zoo_run, loaded, seed=7, steps=5)
 
@@ -196,15 +196,15 @@ def test_rl_zoo3_model_evaluates_in_inspect_env_eval(zoo_run, tmp_path):
             "--duration", "0.5", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
     harness.main(argv)
     (results,) = out.rglob("results.json")
-    assert "InspectSurfaceLite-v0.zip" in results.read_text()
+    assert "InspectSurfaceLite-v1.zip" in results.read_text()
 
 
 def _zoo_copy(zoo_run: Path, tmp_path: Path, edit) -> Path:
     run = tmp_path / "run"
     shutil.copytree(zoo_run.parent, run)
-    config = run / "InspectSurfaceLite-v0" / "config.yml"
+    config = run / "InspectSurfaceLite-v1" / "config.yml"
     config.write_text(edit(config.read_text()))
-    return run / "InspectSurfaceLite-v0.zip"
+    return run / "InspectSurfaceLite-v1.zip"
 
 
 def test_rl_zoo3_model_with_normalised_observations_is_refused(zoo_run, tmp_path):
@@ -222,8 +222,8 @@ def test_rl_zoo3_model_without_policy_io_is_refused(zoo_run, tmp_path):
 def test_rl_zoo3_best_model_finds_the_settings_of_its_run(zoo_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(zoo_run.parent, run)
-    shutil.copy(run / "InspectSurfaceLite-v0.zip", run / "best_model.zip")
-    assert zoo.zoo_settings_folder(run / "best_model.zip") == run / "InspectSurfaceLite-v0"
+    shutil.copy(run / "InspectSurfaceLite-v1.zip", run / "best_model.zip")
+    assert zoo.zoo_settings_folder(run / "best_model.zip") == run / "InspectSurfaceLite-v1"
     assert load_model(run / "best_model.zip").io.mode == "residual"
 
 

@@ -2,7 +2,7 @@
 
 Usage::
 
-    inspect-env train [--config ppo_residual.yml] [--env InspectSurfaceLite-v0]
+    inspect-env train [--config ppo_residual.yml] [--env InspectSurfaceLite-v1]
         [--algo ppo|sac] [--seed S [S ...]] [--timesteps N] [--out DIR] [--name NAME] [...]
 
 Without ``--config`` the recommended PPO residual (``ppo_residual.yml``) trains. A ``--config``
@@ -46,11 +46,12 @@ import gymnasium as gym
 
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
 EXIT_BAD_INPUT = 2
-ENV_IDS = ("InspectSurfaceLite-v0",)  # image-free: PolicyIO builds a vector observation
+ENV_IDS = (LITE_ENV_ID,)  # image-free: PolicyIO builds a vector observation
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"  # the shipped files
 DEFAULT_CONFIG = "ppo_residual.yml"  # the recommended set-up: PPO residual on the paper's law
 
@@ -131,7 +132,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path(DEFAULT_CONFIG),
         help="rl-zoo3 hyperparameter file (.yml): a path, or the name of a shipped one",
     )
-    add("--env", default="InspectSurfaceLite-v0", choices=ENV_IDS, help="env id in the file")
+    add("--env", default=LITE_ENV_ID, choices=ENV_IDS, help="env id in the file")
     add("--algo", choices=zoo.ALGOS, default=None, help="algorithm; default: from the file name")
     add("--seed", type=int, nargs="+", default=[0], help="one training run per seed")
     add(

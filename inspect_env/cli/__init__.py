@@ -17,8 +17,11 @@ Commands:
   sweep     evaluate the controller over a grid or random sample of parameter settings
   teleop    a person aligns the camera in a window of its own, timed like Table I
   train     train a policy with stable-baselines3 (default: the PPO residual; the [rl] extra)
+  dataset   write a policy's rollouts as a Minari dataset (offline RL, imitation)
+  train-bc  clone a policy from a Minari dataset (behaviour cloning)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
+  calibrate fit the sim's servo or depth error model to a recorded run (calib.yml)
   bench     benchmarks: controller, perception, env
 
 inspect-env COMMAND --help describes each."""
@@ -109,10 +112,28 @@ def _train(argv: list[str]) -> int:
     return int(run(argv) or 0)
 
 
+def _dataset(argv: list[str]) -> int:
+    from inspect_env.evaluation.dataset import main as run
+
+    return int(run(argv) or 0)
+
+
+def _train_bc(argv: list[str]) -> int:
+    from inspect_env.training.bc import main as run
+
+    return int(run(argv) or 0)
+
+
 def _bridge(argv: list[str]) -> int:
     from inspect_env.cli.real import bridge_main
 
     return int(bridge_main(argv) or 0)
+
+
+def _calibrate(argv: list[str]) -> int:
+    from inspect_env.cli.calibrate import main as run
+
+    return run(argv)
 
 
 def _twin(argv: list[str]) -> int:
@@ -127,8 +148,11 @@ COMMANDS = {
     "sweep": _sweep,
     "teleop": _teleop,
     "train": _train,
+    "dataset": _dataset,
+    "train-bc": _train_bc,
     "bridge": _bridge,
     "twin": _twin,
+    "calibrate": _calibrate,
     "bench": _bench,
 }
 

@@ -38,3 +38,7 @@ class SafetyStop(BridgeError):
 class MissingExtraError(InspectEnvError, ImportError):
     """A command needs an optional extra that is not installed (:mod:`inspect_env.core.extras`);
     the message is one line naming the extra and the install command."""
+
+
+class EnvVersionWarning(UserWarning):
+    """A saved policy runs on another version of its env id than the one it was trained on."""

@@ -12,6 +12,8 @@ bench    ``inspect-env bench env`` (Pusher anchor)   imageio
 ray      ``--ray`` of eval and sweep                 ray
 video    ``gymnasium.wrappers.RecordVideo``          moviepy
 real     ``inspect-env bridge`` on a real arm         ur_rtde, pyrealsense2
+data     ``inspect-env dataset`` / ``train-bc``       minari, h5py (``evaluation/dataset.py``
+                                                     says so itself)
 ======== =========================================== ==========================================
 
 :func:`require` is called where a feature starts, so the refusal comes before any work and
@@ -30,6 +32,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "ray": ("ray",),
     "video": ("moviepy",),
     "real": ("rtde_control", "rtde_receive", "pyrealsense2"),
+    "data": ("minari", "h5py"),
 }
 
 

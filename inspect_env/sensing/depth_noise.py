@@ -25,10 +25,6 @@ multiplies its magnitude):
   from this term alone (tilt angle ~ Z g / B), the order of the paper's 0.4 deg final error
   on hardware (which also holds control error).
 
-Plane fits with :func:`inspect_env.perception.estimator.estimate_normal` (default ROI, 0.15-0.45 m,
-tilt 0-60 deg, 600 poses): d405 preset median 0.17 / p95 0.42 deg; without the systematic
-term 0.11 / 0.26; systematic alone 0.12 / 0.33; correlated alone 0.07 / 0.20; axial alone
-0.06 / 0.18; ideal 0.0000.
 - flying pixels: at depth discontinuities (a jump > 2 % of depth between neighbours) one pixel
   of each pair is, with probability 0.5, replaced by a random mixture of the two depths, as
   stereo windows straddling an edge do.
@@ -40,6 +36,7 @@ term 0.11 / 0.26; systematic alone 0.12 / 0.33; correlated alone 0.07 / 0.20; ax
 - quantisation: depth units of 0.1 mm (the D405 default depth scale).
 
 Randomness comes only from the ``numpy.random.Generator`` passed in (the env's ``np_random``).
+What each term does to a plane fit, measured, is in ``docs/perception.md``.
 """
 
 from __future__ import annotations
@@ -125,7 +122,7 @@ def _ideal() -> DepthNoiseConfig:
 
 
 # "d405-no-systematic": the d405 model without the per-episode calibration error, for
-# ablations (what limits the final error: see the README's fusion section).
+# ablations (what limits the final error: see docs/fusion.md).
 NOISE_PRESETS: MappingProxyType[str, DepthNoiseConfig] = MappingProxyType(
     {
         "ideal": _ideal(),
@@ -353,3 +350,21 @@ def _holes(z, tab: _Tables, c: DepthNoiseConfig, rng) -> None:
         field = tab.tex.field(rng)
         field *= tab.tex_inv_std
         z[field > NormalDist().inv_cdf(1.0 - frac)] = 0.0
+
+
+def correlated_weights(
+    intrinsics: Intrinsics, config: DepthNoiseConfig
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """The correlated term's bilinear weights: ``(Wy (H, ny), Wx (W, nx))`` with the field
+    ``Wy @ nodes @ Wx.T`` for i.i.d. N(0, 1) nodes (what ``inspect-env calibrate depth`` needs
+    to invert the term's variance over a block of pixels)."""
+    grid = _tables(intrinsics, config.correlated_length_px, config.low_texture_length_px).corr
+
+    def dense(taps: _Taps, n_nodes: int) -> NDArray[np.float32]:
+        W = np.zeros((taps.j.size, n_nodes), dtype=np.float32)
+        rows = np.arange(taps.j.size)
+        W[rows, taps.j] = taps.w0
+        W[rows, taps.j + 1] += taps.w1
+        return W
+
+    return dense(grid.y, grid.shape[0]), dense(grid.x, grid.shape[1])
