@@ -7,6 +7,8 @@ import os
 import sys
 from importlib import metadata
 
+from inspect_env.core.errors import MissingExtraError
+
 USAGE = """usage: inspect-env [--version] [--help] COMMAND [ARGS]
 
 Commands:
@@ -14,7 +16,7 @@ Commands:
   compare   compare finished eval runs: metrics and paired differences on shared seeds
   sweep     evaluate the controller over a grid or random sample of parameter settings
   teleop    a person aligns the camera in a window of its own, timed like Table I
-  train     train a residual policy with stable-baselines3
+  train     train a policy with stable-baselines3 (default: the PPO residual; the [rl] extra)
   dataset   write a policy's rollouts as a Minari dataset (offline RL, imitation)
   train-bc  clone a policy from a Minari dataset (behaviour cloning)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
@@ -171,7 +173,13 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    return COMMANDS[command](rest)
+    try:
+        return COMMANDS[command](rest)
+    except MissingExtraError as exc:  # an optional part is not installed: say which, one line
+        text = str(exc)
+        named = text.startswith(f"inspect-env {command}")  # the message names the command
+        print(text if named else f"inspect-env {command}: {text}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
