@@ -32,19 +32,18 @@ import numpy as np
 from gymnasium.envs.registration import EnvSpec
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.core.extras import require
 from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.scene.scenarios import SCENARIOS, Scenario, get_scenario
 
 INFO_KEYS = ("error_deg", "t_s", "camera_speed_mps", "perception_valid")
-EXTRA = "inspect-env dataset needs the [data] extra: pip install 'inspect-env[data]'"
 
 
 def require_minari() -> Any:
-    """The ``minari`` module, or ``InspectEnvError`` naming the extra (one line)."""
-    try:
-        import minari
-    except ImportError:
-        raise InspectEnvError(EXTRA) from None
+    """The ``minari`` module, or ``MissingExtraError`` naming the ``[data]`` extra (one line)."""
+    require("data", "inspect-env dataset")
+    import minari
+
     return minari
 
 

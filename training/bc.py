@@ -32,10 +32,10 @@ import numpy as np
 
 from inspect_env.core.constants import ACTION_ANGULAR_SCALE_RADPS, ACTION_LINEAR_SCALE_MPS
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.core.extras import require
 from inspect_env.training.policy_io import PolicyIOConfig, _to_camera_matrix, policy_observation
 
 BC_IO = PolicyIOConfig(mode="direct", dofs="twist", twist_point="pivot")
-EXTRAS = "inspect-env train-bc needs the [rl] and [data] extras: pip install 'inspect-env[rl,data]'"
 
 
 def label_of(env_action: np.ndarray, io: PolicyIOConfig = BC_IO) -> np.ndarray:
@@ -207,11 +207,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     try:
-        try:
-            import minari  # noqa: F401
-            import stable_baselines3  # noqa: F401
-        except ImportError:
-            raise InspectEnvError(EXTRAS) from None
+        require("rl", "inspect-env train-bc")
+        require("data", "inspect-env train-bc")
         _check(args)
         if args.dir is not None:
             os.environ["MINARI_DATASETS_PATH"] = str(args.dir.resolve())
