@@ -14,6 +14,7 @@ from inspect_env.perception.estimator import PerceptionConfig
 from inspect_env.scene.operators import OperatorConfig
 from inspect_env.scene.surfaces import SURFACE_KINDS, SURFACE_REGISTRY
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 PRESETS = ("paper", "randomised")
 __all__ = ["CTRL_RATES_HZ", "EnvConfig", "RewardWeights", "make_config", "paper_overrides"]
@@ -103,8 +104,13 @@ class EnvConfig:
     terminate_on_lost_view: bool = True
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
+    # --- speed options (issue 24; checked in _check_speed_options) -----------------------------
+    # the ROI ray cast of the image-free pipeline: "mujoco" (mj_multiRay) or "analytic"
+    # (inspect_env.sensing.analytic_ray: closed forms, Newton on the smooth height field)
+    raycast_method: str = "mujoco"
 
     def __post_init__(self) -> None:
+        _check_speed_options(self)
         require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
         for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
             _require_range(name, getattr(self, name))
@@ -209,6 +215,14 @@ class EnvConfig:
         if self.perception_model == "surrogate":
             return "surrogate"
         return "raycast" if self.uses_raycast else "render"
+
+
+def _check_speed_options(cfg: EnvConfig) -> None:
+    """The speed options' checks (one block, kept apart from the rest)."""
+    require(
+        cfg.raycast_method in RAYCAST_METHODS,
+        f"raycast_method must be one of {RAYCAST_METHODS}, got {cfg.raycast_method!r}",
+    )
 
 
 def paper_overrides() -> dict[str, Any]:

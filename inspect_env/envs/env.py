@@ -124,6 +124,7 @@ class InspectSurfaceEnv(gym.Env):
             self.cfg.depth_source_resolved,
             self.sim.idx.site_camera,
             keep_depth=self.cfg.include_depth,
+            raycast_method=self.cfg.raycast_method,
         )
         self._truth_now: AxisTruth | None = None
         self._rgb: Any = None
@@ -155,6 +156,7 @@ class InspectSurfaceEnv(gym.Env):
             )
         self.episode = episode
         self.sensor.reset(episode.noise, self.np_random)
+        self.sensor.set_surface(episode.surface)
         self.operator.reset(self.np_random)
         self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
         self._prev_action = np.zeros(6)

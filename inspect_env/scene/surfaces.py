@@ -199,7 +199,7 @@ class ConcaveCylinderKind(HeightFieldKind):
 
     def gradient(self, params: dict[str, float], x: float, y: float) -> tuple[float, float]:
         r = params["radius"]
-        xc = float(np.clip(x, -0.98 * r, 0.98 * r))
+        xc = np.clip(x, -0.98 * r, 0.98 * r)  # also on arrays (the analytic ray cast's Newton)
         return xc / np.sqrt(r * r - xc * xc), 0.0
 
 

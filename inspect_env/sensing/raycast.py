@@ -6,6 +6,12 @@ depth image with its own intrinsics (focal lengths divided by the stride, the pr
 moved into the window), which goes through the same error model (scaled from fx, so the
 noise per pixel is the full frame's) and the same ``estimate_normal`` as a rendered frame.
 Only geom group 0 (table and surface) is hit.
+
+Two ray casters (``RAYCAST_METHODS``): ``"mujoco"`` (``mj_multiRay``, the default) and
+``"analytic"`` (:class:`inspect_env.sensing.analytic_ray.AnalyticScene`: closed forms for the
+primitive geoms, Newton steps on the smooth height function of a height-field kind, MuJoCo for
+the rays and geoms it cannot decide); ``"analytic"`` falls back to ``mj_multiRay`` for a
+scene with a geom it has no closed form for (a mesh part).
 """
 
 from __future__ import annotations
@@ -15,8 +21,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.core.config import replace
+from inspect_env.core.errors import ConfigError
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import PerceptionConfig, default_roi
+from inspect_env.scene.surfaces import Surface
+from inspect_env.sensing.analytic_ray import AnalyticScene
+
+RAYCAST_METHODS = ("mujoco", "analytic")
 
 
 class RoiRaycaster:
@@ -28,8 +39,15 @@ class RoiRaycaster:
         intrinsics: Intrinsics,
         perception: PerceptionConfig,
         max_range_m: float = 2.0,
+        method: str = "mujoco",
     ) -> None:
+        if method not in RAYCAST_METHODS:
+            raise ConfigError(
+                f"unknown raycast method {method!r}; valid: {', '.join(RAYCAST_METHODS)}"
+            )
         self.model = model
+        self.method = method
+        self._analytic = AnalyticScene(model) if method == "analytic" else None
         roi = default_roi(intrinsics, perception)
         s = roi.stride
         us, vs = np.arange(roi.u0, roi.u1, s), np.arange(roi.v0, roi.v1, s)
@@ -62,9 +80,19 @@ class RoiRaycaster:
         self._group[0] = 1
         self._max_range = max_range_m
 
+    def set_surface(self, surface: Surface | None) -> None:
+        """The episode's surface (the analytic method reads a height-field kind's height)."""
+        if self._analytic is not None:
+            self._analytic.set_surface(surface)
+
     def capture(self, data: mujoco.MjData, site_camera: int) -> NDArray[np.float32]:
         """Depth crop ``(h, w)`` [m] seen from the optical-frame site ``site_camera``."""
         R = data.site_xmat[site_camera].reshape(3, 3)
+        if self._analytic is not None and self._analytic.supported():
+            dirs = self._rays_cam @ R.T
+            dist = self._analytic.cast(data, data.site_xpos[site_camera], dirs, self._max_range)
+            z = np.where(dist >= 0, dist / self._norm, 0.0)
+            return z.reshape(self._shape).astype(np.float32)
         vec = (self._rays_cam @ R.T).ravel()
         mujoco.mj_multiRay(
             self.model,

@@ -68,6 +68,8 @@ class SimD405:
         site_id: the true camera's site (where ray casts start).
         keep_depth: keep the noisy depth in each :class:`Frame` (the full frame for
             ``render``, the ROI crop for ``raycast``; the image env, the twin's camera).
+        raycast_method: the ``raycast`` source's ray caster
+            (``inspect_env.sensing.raycast.RAYCAST_METHODS``).
     """
 
     def __init__(
@@ -78,6 +80,7 @@ class SimD405:
         source: str,
         site_id: int,
         keep_depth: bool = False,
+        raycast_method: str = "mujoco",
     ) -> None:
         if source not in SOURCES:
             raise ConfigError(f"unknown depth source {source!r}; valid: {', '.join(SOURCES)}")
@@ -87,7 +90,9 @@ class SimD405:
         self.source, self.site_id, self.keep_depth = source, site_id, keep_depth
         self._renderer: DepthRenderer | None = None
         self._raycaster = (
-            RoiRaycaster(model, intrinsics, perception) if source == "raycast" else None
+            RoiRaycaster(model, intrinsics, perception, method=raycast_method)
+            if source == "raycast"
+            else None
         )
         self._surrogate = (
             SurrogatePerception(intrinsics, perception) if source == "surrogate" else None
@@ -105,6 +110,12 @@ class SimD405:
         """Start an episode: draw its error terms from ``rng``, keep ``rng`` for the frames."""
         self.noise, self._rng = noise, rng
         self.episode_error = sample_episode_error(noise, rng)
+
+    def set_surface(self, surface: Any) -> None:
+        """The episode's :class:`~inspect_env.scene.surfaces.Surface` (read by the analytic ray
+        cast on height fields; the other sources need nothing of the scene)."""
+        if self._raycaster is not None:
+            self._raycaster.set_surface(surface)
 
     def capture(
         self,
