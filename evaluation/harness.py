@@ -51,6 +51,7 @@ from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
@@ -142,6 +143,7 @@ def run_scenario(
     perception_model: str = "pipeline",
     reference: bool = True,
     provenance: Provenance | None = None,
+    raycast_method: str = "mujoco",
 ) -> tuple[dict, list[M.EpisodeTrace]]:
     """Run ``episodes`` episodes (seeds ``seed + i``), writing each episode's CSV and the updated
     ``results.json`` as it ends; returns the final results and the traces. ``reference``: add
@@ -150,6 +152,7 @@ def run_scenario(
         **scenario.env_kwargs(noise, include_depth=image),
         estimator=estimator,
         perception_model=perception_model,
+        raycast_method=raycast_method,
     )
     try:
         dt = env.cfg.ctrl_dt_s
@@ -275,6 +278,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="depth + estimator (default) or the fast stand-in of "
         "inspect_env.sensing.surrogate (image-free only)",
     )
+    p.add_argument(
+        "--raycast",
+        choices=RAYCAST_METHODS,
+        default="mujoco",
+        help="the image-free ROI ray cast: mj_multiRay (default) or the analytic one "
+        "(inspect_env.sensing.analytic_ray; faster on height fields, figures change slightly)",
+    )
     add_scale_out_arguments(p)
     return p
 
@@ -391,6 +401,7 @@ def run_policy(
                 perception_model=args.perception,
                 reference=policy.spec == "admittance",
                 provenance=prov,
+                raycast_method=args.raycast,
             )
             done[sc.name] = (sc, results, traces)
     except KeyboardInterrupt:

@@ -314,6 +314,12 @@ def close_backend(backend: Backend) -> None:
         ray_backend.disconnect()
 
 
+def _raycast_override(args: Any) -> tuple[tuple[str, Any], ...]:
+    """The env override of ``--raycast`` (none for the default: the jobs stay as they were)."""
+    method = getattr(args, "raycast", "mujoco")
+    return () if method == "mujoco" else (("raycast_method", method),)
+
+
 def eval_main(
     args: Any,
     scenarios: list[Scenario],
@@ -345,6 +351,7 @@ def eval_main(
                 args.duration,
                 args.estimator,
                 args.perception,
+                env=_raycast_override(args),
                 reference=reference,
             ),
             args.episodes or sc.default_episodes,

@@ -213,3 +213,103 @@ def test_sb3_learns_on_the_adapter():
     model.learn(total_timesteps=32)
     assert model.num_timesteps >= 32
     venv.close()
+
+
+# --- the batched env over processes (inspect_env.envs.vector_procs) ------------------------------
+def test_split_is_even_and_in_order():
+    from inspect_env.envs.vector_procs import split
+
+    assert split(32, 2) == [(0, 16), (16, 32)]
+    assert split(5, 3) == [(0, 2), (2, 4), (4, 5)]
+    with pytest.raises(ValueError, match="workers"):
+        split(3, 4)
+
+
+def test_process_spread_env_equals_the_in_process_batch():
+    """2 workers of 2 and 1 scenes against one in-process batch of 3: the same results bit for
+    bit over autoresets, a masked reset and a refused action (envs named by global index)."""
+    kwargs = dict(include_depth=False, max_episode_steps=12, **SURROGATE)
+    procs = gym.make_vec(
+        "InspectSurfaceLite-v0",
+        num_envs=3,
+        vectorization_mode="vector_entry_point",
+        workers=2,
+        **kwargs,
+    )
+    local = InspectSurfaceVectorEnv(3, **kwargs)
+    try:
+        from inspect_env.envs.vector_procs import InspectSurfaceProcVectorEnv
+
+        assert isinstance(procs.unwrapped, InspectSurfaceProcVectorEnv)
+        assert procs.unwrapped.ranges == [(0, 2), (2, 3)]
+        _same(procs.reset(seed=30), local.reset(seed=30), "reset")
+        rng = np.random.default_rng(8)
+        for k in range(30):
+            a = _actions(rng, 3)
+            for name, x, y in zip("otruI", procs.step(a), local.step(a), strict=True):
+                _same(x, y, f"step {k} {name}")
+        mask = np.array([False, False, True])
+        _same(
+            procs.reset(options={"reset_mask": mask}),
+            local.reset(options={"reset_mask": mask}),
+            "masked",
+        )
+        bad = np.zeros((3, 6), np.float32)
+        bad[2, 1] = np.nan
+        with pytest.raises(BatchActionError) as err:
+            procs.step(bad)
+        assert sorted(err.value.failures) == [2]
+        assert procs.unwrapped.env_attr("_step_index", [0, 2]) == [
+            e._step_index for e in (local.envs[0], local.envs[2])
+        ]
+    finally:
+        procs.close()
+        local.close()
+
+
+def test_sb3_adapter_with_workers_equals_in_process():
+    from inspect_env.training.sb3_vec_env import InspectSurfaceSB3VecEnv
+
+    kwargs = dict(include_depth=False, max_episode_steps=9, **SURROGATE)
+    two = InspectSurfaceSB3VecEnv(4, workers=2, **kwargs)
+    one = InspectSurfaceSB3VecEnv(4, **kwargs)
+    try:
+        two.seed(3)
+        one.seed(3)
+        _same(two.reset(), one.reset(), "reset")
+        rng = np.random.default_rng(4)
+        for k in range(20):
+            a = _actions(rng, 4)
+            two.step_async(a)
+            one.step_async(a)
+            (o1, r1, d1, i1), (o2, r2, d2, i2) = two.step_wait(), one.step_wait()
+            _same(o1, o2, f"obs {k}")
+            _same(r1, r2, f"rew {k}")
+            _same(d1, d2, f"done {k}")
+            for x, y in zip(i1, i2, strict=True):
+                _same(x.get("terminal_observation", {}), y.get("terminal_observation", {}), k)
+        assert two.get_attr("_step_index") == one.get_attr("_step_index")
+        assert two.env_is_wrapped(gym.Env) == [True] * 4
+    finally:
+        two.close()
+        one.close()
+
+
+def test_step_is_its_public_parts():
+    """check_action, command, physics_substeps steps of the sim, finish_step: step() exactly."""
+    from inspect_env.envs.env import InspectSurfaceEnv
+
+    a_env = InspectSurfaceEnv(include_depth=False, **SURROGATE)
+    b_env = InspectSurfaceEnv(include_depth=False, **SURROGATE)
+    a_env.reset(seed=2)
+    b_env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for k in range(20):
+        act = rng.uniform(-1.2, 1.2, 6)
+        out_a = a_env.step(act)
+        a = b_env.check_action(act)
+        b_env.command(a)
+        b_env.sim.step(b_env.physics_substeps())
+        out_b = b_env.finish_step(a)
+        for x, y in zip(out_a, out_b, strict=True):
+            _same(x, y, f"step {k}")

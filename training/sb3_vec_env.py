@@ -17,15 +17,16 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
-from inspect_env.envs.vector import InspectSurfaceVectorEnv
+from inspect_env.envs.vector_procs import make_vector_env
 
 
 class InspectSurfaceSB3VecEnv(VecEnv):
-    """``VecEnv`` over one :class:`InspectSurfaceVectorEnv` of ``num_envs`` scenes."""
+    """``VecEnv`` over one batched env of ``num_envs`` scenes (in ``workers`` processes: see
+    :mod:`inspect_env.envs.vector_procs`; 1, the default, runs them in this process)."""
 
-    def __init__(self, num_envs: int, **env_kwargs: Any) -> None:
-        self.venv = InspectSurfaceVectorEnv(
-            num_envs, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs
+    def __init__(self, num_envs: int, workers: int = 1, **env_kwargs: Any) -> None:
+        self.venv = make_vector_env(
+            num_envs, workers=workers, autoreset_mode=AutoresetMode.DISABLED, **env_kwargs
         )
         super().__init__(
             num_envs, self.venv.single_observation_space, self.venv.single_action_space
@@ -65,26 +66,21 @@ class InspectSurfaceSB3VecEnv(VecEnv):
     def close(self) -> None:
         self.venv.close()
 
-    def _targets(self, indices: VecEnvIndices) -> list[Any]:
-        return [self.venv.envs[i] for i in self._get_indices(indices)]
-
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        return [getattr(env, attr_name) for env in self._targets(indices)]
+        return self.venv.env_attr(attr_name, list(self._get_indices(indices)))
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        for env in self._targets(indices):
-            setattr(env, attr_name, value)
+        self.venv.env_call("__setattr__", list(self._get_indices(indices)), attr_name, value)
 
     def env_method(
         self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
     ) -> list[Any]:
-        return [
-            getattr(env, method_name)(*method_args, **method_kwargs)
-            for env in self._targets(indices)
-        ]
+        rows = list(self._get_indices(indices))
+        return self.venv.env_call(method_name, rows, *method_args, **method_kwargs)
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
-        return [isinstance(env, wrapper_class) for env in self._targets(indices)]
+        classes = self.venv.env_attr("__class__", list(self._get_indices(indices)))
+        return [issubclass(cls, wrapper_class) for cls in classes]
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_envs

@@ -229,20 +229,23 @@ class InspectSurfaceEnv(gym.Env):
 
     # --- step --------------------------------------------------------------------------------
     def step(self, action):
-        a = self._check_action(action)
-        self._command(a)
-        self.sim.step(self._substeps())
-        return self._after_physics(a)
+        a = self.check_action(action)
+        self.command(a)
+        self.sim.step(self.physics_substeps())
+        return self.finish_step(a)
 
-    # Hooks of the batched env (inspect_env.envs.vector), which checks every action of a batch,
-    # then commands, then steps all arms' physics in one call, then finishes each step.
-    def _command(self, a: NDArray[np.float32]) -> None:
-        """Send a checked action to the servo as a base-frame speedL twist (no physics yet)."""
+    # The step in its public parts, for a caller that runs the physics of many envs at once
+    # (the batched env, inspect_env.envs.vector): check_action, command, then the physics
+    # (physics_substeps() steps of self.sim), then finish_step; step() is exactly these.
+    def command(self, a: NDArray[np.float32]) -> None:
+        """Send a checked action (:meth:`check_action`) to the servo as a base-frame speedL
+        twist; no physics yet."""
         twist_cam = a.astype(float) * self._action_scale
         self.sim.servo.speed_l(rotate_twist(twist_cam, self._T_base_tcp[:3, :3]))
 
-    def _after_physics(self, a: NDArray[np.float32]):
-        """The rest of :meth:`step` once the physics of this control step has run."""
+    def finish_step(self, a: NDArray[np.float32]):
+        """The rest of :meth:`step` once the physics of this control step has run:
+        ``(obs, reward, terminated, False, info)``."""
         self._step_index += 1
         self._read_arm()
         self._frames.append(self._perceive())
@@ -257,9 +260,9 @@ class InspectSurfaceEnv(gym.Env):
         info["termination_reason"] = reason
         return obs, float(reward), terminated, False, info
 
-    def _check_action(self, action) -> NDArray[np.float32]:
-        """The action clipped to [-1, 1]; a refused one (not numeric, not (6,), NaN or Inf)
-        halts the arm first, so nothing is left moving on bad input."""
+    def check_action(self, action) -> NDArray[np.float32]:
+        """The action clipped to [-1, 1] as float32; a refused one (not numeric, not (6,), NaN
+        or Inf) halts the arm first, so nothing is left moving on bad input."""
         try:
             arr = finite_vector(action, 6, "action")
         except ActionError as exc:
@@ -267,7 +270,8 @@ class InspectSurfaceEnv(gym.Env):
             raise ActionError(f"{exc}; the arm was halted") from None
         return np.clip(arr, -1.0, 1.0).astype(np.float32)
 
-    def _substeps(self) -> int:
+    def physics_substeps(self) -> int:
+        """Physics steps of this control step (17, 17, 16, ... at 30 Hz; module docstring)."""
         k = self._step_index
         dt = self.cfg.ctrl_dt_s / self.cfg.sim_dt_s
         return int(round((k + 1) * dt) - round(k * dt))

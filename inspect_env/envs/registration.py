@@ -48,6 +48,6 @@ def register_envs() -> None:
         register(
             id=env_id,
             entry_point="inspect_env.envs.registration:make_timed",
-            vector_entry_point="inspect_env.envs.vector:InspectSurfaceVectorEnv",
+            vector_entry_point="inspect_env.envs.vector_procs:make_vector_env",
             kwargs=kwargs,
         )

@@ -10,8 +10,8 @@ What a step does once for the whole batch instead of once per env: the action ch
 (one numpy pass over ``(N, 6)``), the physics of all N arms (one C call,
 ``inspect_env.robot.sim.ArmBatch``, when the servo's C loop is built), the observation batch
 (written into preallocated ``(N, ...)`` arrays), the truncation count. Per env, through the
-single env's hooks (``_command``, ``_after_physics``): the speedL command, perception, truth,
-reward and termination, so the results are those of N single envs bit for bit.
+single env's public step parts (``command``, ``finish_step``): the speedL command, perception,
+truth, reward and termination, so the results are those of N single envs bit for bit.
 
 Semantics are those of ``gymnasium.vector.SyncVectorEnv`` over ``gymnasium.make(id)`` with the
 same seeds (``reset(seed=s)`` seeds env i with ``s + i``): ``max_episode_steps`` truncation as
@@ -48,6 +48,9 @@ class BatchActionError(ActionError):
         self.failures = dict(failures)
         lines = "; ".join(f"env {i}: {why}" for i, why in sorted(self.failures.items()))
         super().__init__(f"bad action for env(s) {sorted(self.failures)}: {lines}")
+
+    def __reduce__(self):  # pickled by the process-spread env's workers
+        return (type(self), (self.failures,))
 
 
 class InspectSurfaceVectorEnv(VectorEnv):
@@ -127,12 +130,12 @@ class InspectSurfaceVectorEnv(VectorEnv):
         autoreset, an env whose episode ended last step is reset instead (its info is the
         reset's)."""
         stepping = ~self._autoreset
-        a = self._check_actions(actions, stepping)
+        a = self._check_actions(actions)
         n_steps = np.zeros(self.num_envs, dtype=np.int32)
         for i in np.flatnonzero(stepping).tolist():
             env = self.envs[i]
-            env._command(a[i])
-            n_steps[i] = env._substeps()
+            env.command(a[i])
+            n_steps[i] = env.physics_substeps()
         self._arms.step(n_steps, stepping)
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
@@ -140,7 +143,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
         infos: list[dict[str, Any]] = []
         for i, env in enumerate(self.envs):
             if stepping[i]:
-                obs, rewards[i], terminated[i], _, info = env._after_physics(a[i])
+                obs, rewards[i], terminated[i], _, info = env.finish_step(a[i])
                 self._elapsed[i] += 1
                 limit = self.max_episode_steps
                 truncated[i] = limit is not None and self._elapsed[i] >= limit
@@ -153,7 +156,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
             self._autoreset = terminated | truncated
         return rewards, terminated, truncated, infos
 
-    def _check_actions(self, actions: Any, stepping: NDArray[np.bool_]) -> NDArray[np.float32]:
+    def _check_actions(self, actions: Any) -> NDArray[np.float32]:
         """The clipped float32 ``(N, 6)`` batch, or :class:`BatchActionError` before anything
         runs. Rows of envs about to be reset are ignored (as ``SyncVectorEnv`` does)."""
         arr = np.asarray(actions)
@@ -162,21 +165,28 @@ class InspectSurfaceVectorEnv(VectorEnv):
                 f"actions must have shape ({self.num_envs}, 6) (one camera twist per env), "
                 f"got {arr.shape}"
             )
-        if arr.dtype.kind not in "fiu":
-            bad = np.flatnonzero(stepping).tolist()
-            raise BatchActionError({i: f"action must be numeric, got {arr.dtype}" for i in bad})
-        finite = np.isfinite(arr).all(axis=1)
-        bad_rows = np.flatnonzero(stepping & ~finite).tolist()
-        if bad_rows:
-            failures: dict[int, str] = {}
-            for i in bad_rows:
-                try:
-                    self.envs[i]._check_action(arr[i])  # halts the arm, as the single env does
-                except ActionError as exc:
-                    failures[i] = str(exc)
+        failures = self.action_failures(arr)
+        if failures:
             raise BatchActionError(failures)
         # Same values as the single env's np.clip(row, -1, 1).astype(float32), row by row.
         return np.clip(arr, -1.0, 1.0).astype(np.float32)
+
+    def action_failures(self, actions: Any) -> dict[int, str]:
+        """The envs (about to step, not to be reset) whose row of the ``(N, 6)`` batch is
+        refused, with why; each such env's arm is halted, as the single env's check does."""
+        arr = np.asarray(actions)
+        stepping = ~self._autoreset
+        if arr.dtype.kind not in "fiu":
+            bad = np.flatnonzero(stepping).tolist()
+            return {i: f"action must be numeric, got {arr.dtype}" for i in bad}
+        finite = np.isfinite(arr).all(axis=1)
+        failures: dict[int, str] = {}
+        for i in np.flatnonzero(stepping & ~finite).tolist():
+            try:
+                self.envs[i].check_action(arr[i])  # halts the arm, as the single env does
+            except ActionError as exc:
+                failures[i] = str(exc)
+        return failures
 
     # --- observations ------------------------------------------------------------------------
     @property
@@ -190,6 +200,15 @@ class InspectSurfaceVectorEnv(VectorEnv):
 
     def _copy_obs(self) -> dict[str, NDArray]:
         return {key: value.copy() for key, value in self._obs.items()}
+
+    # --- per-env attributes and methods (the same calls as the process-spread env's) ---------
+    def env_attr(self, name: str, indices: list[int]) -> list[Any]:
+        """``getattr(env_i, name)`` for each index."""
+        return [getattr(self.envs[i], name) for i in indices]
+
+    def env_call(self, name: str, indices: list[int], *args: Any, **kwargs: Any) -> list[Any]:
+        """``env_i.name(*args, **kwargs)`` for each index."""
+        return [getattr(self.envs[i], name)(*args, **kwargs) for i in indices]
 
     def close_extras(self, **kwargs: Any) -> None:
         for env in self.envs:
