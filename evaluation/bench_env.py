@@ -21,6 +21,7 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -53,13 +54,20 @@ def bench_anchor(steps: int, seed: int = 0) -> dict[str, float]:
 
 
 def bench_variant(
-    include_depth: bool, steps: int, seed: int = 0, perception_model: str = "pipeline"
+    include_depth: bool,
+    steps: int,
+    seed: int = 0,
+    perception_model: str = "pipeline",
+    **options: Any,
 ) -> dict[str, float]:
     from inspect_env.controllers.policy import AdmittancePolicy
     from inspect_env.envs.env import InspectSurfaceEnv
 
     env = InspectSurfaceEnv(
-        preset="randomised", include_depth=include_depth, perception_model=perception_model
+        preset="randomised",
+        include_depth=include_depth,
+        perception_model=perception_model,
+        **options,
     )
     policy = AdmittancePolicy(ctrl_dt_s=env.cfg.ctrl_dt_s)
     clock = _Clock()
@@ -83,9 +91,17 @@ def bench_variant(
 
 
 def bench_batched(
-    num_envs: int, steps: int, seed: int = 0, perception_model: str = "surrogate"
+    num_envs: int,
+    steps: int,
+    seed: int = 0,
+    perception_model: str = "surrogate",
+    workers: int = 1,
+    **options: Any,
 ) -> dict[str, float]:
-    """``steps`` calls of the batched Lite env; episodes of 150 steps (autoreset)."""
+    """``steps`` calls of the batched Lite env; episodes of 150 steps (autoreset). With
+    ``workers`` > 1 the batch is spread over that many processes
+    (:mod:`inspect_env.envs.vector_procs`): then the CPU time counted is this process's only,
+    so steps/cpu-s is not a per-core figure there (use wall time)."""
     import gymnasium as gym
 
     import inspect_env  # noqa: F401  (registers the ids)
@@ -97,8 +113,10 @@ def bench_batched(
         vectorization_mode="vector_entry_point",
         max_episode_steps=150,
         perception_model=perception_model,
+        workers=workers,
+        **options,
     )
-    ctrl_dt_s = envs.unwrapped.envs[0].cfg.ctrl_dt_s
+    ctrl_dt_s = float(envs.unwrapped.env_attr("cfg", [0])[0].ctrl_dt_s)
     policies = [AdmittancePolicy(ctrl_dt_s=ctrl_dt_s) for _ in range(num_envs)]
     obs, _ = envs.reset(seed=seed)
     ended = np.zeros(num_envs, dtype=bool)
@@ -119,21 +137,23 @@ def bench_batched(
     out = _summary(clock, stepped, stepped * ctrl_dt_s)
     out["median_ms"] /= num_envs  # per env step
     out["p90_ms"] /= num_envs
+    if workers > 1:  # the workers' CPU time is not this process's: no per-core figure
+        out["steps_per_cpu_s"] = float("nan")
     return out
 
 
-def _batched_job(job: tuple[int, int, int, str]) -> dict[str, float]:
-    num_envs, steps, seed, perception = job
-    return bench_batched(num_envs, steps, seed, perception)
+def _batched_job(job: tuple[int, int, int, str, dict[str, Any]]) -> dict[str, float]:
+    num_envs, steps, seed, perception, options = job
+    return bench_batched(num_envs, steps, seed, perception, **options)
 
 
 def bench_batched_procs(
-    num_envs: int, steps: int, procs: int, perception_model: str
+    num_envs: int, steps: int, procs: int, perception_model: str, **options: Any
 ) -> dict[str, float]:
     """``procs`` processes of :func:`bench_batched` at once; steps/s and RTF summed."""
     if procs == 1:
-        return bench_batched(num_envs, steps, 0, perception_model)
-    jobs = [(num_envs, steps, 1000 * p, perception_model) for p in range(procs)]
+        return bench_batched(num_envs, steps, 0, perception_model, **options)
+    jobs = [(num_envs, steps, 1000 * p, perception_model, options) for p in range(procs)]
     with multiprocessing.get_context("spawn").Pool(procs) as pool:
         parts = pool.map(_batched_job, jobs)
     summed = ("steps_per_s", "steps_per_cpu_s", "real_time_factor")
@@ -173,23 +193,66 @@ def _summary(clock: _Clock, steps: int, sim_s: float) -> dict[str, float]:
     }
 
 
+ANALYTIC = {"raycast_method": "analytic"}
+
+# Issue 24's targets, per row name prefix: (figure, threshold, text). Figures: "rtf_core"
+# (real-time factor from CPU time: one core's), "core" (steps per CPU second), "x_anchor_cpu".
+TARGETS: dict[str, list[tuple[str, float, str]]] = {
+    "InspectSurface-v0 (image)": [
+        ("rtf_core", 5.0, "RTF >= 5"),
+        ("x_anchor_cpu", 6.0, ">= 6x anchor"),
+    ],
+    "InspectSurfaceLite-v0": [("rtf_core", 15.0, "RTF >= 15")],
+}  # the batched rows' targets: _targets
+
+
+def _targets(name: str) -> list[tuple[str, float, str]]:
+    if "batched" in name and "workers" not in name:
+        if "surrogate" in name:
+            return [("core", 5000.0, ">= 5,000 steps/s/core")]
+        return [("core", 1000.0, ">= 1,000 steps/s/core")]
+    if "workers" in name and "surrogate" in name:
+        return [("x_single", 1.8, ">= 1.8x one process (wall)")]
+    for prefix, targets in TARGETS.items():
+        if name.startswith(prefix) and "surrogate" not in name:
+            return targets
+    return []
+
+
 def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, float]]]]:
     n, steps, procs, calls = args.num_envs, args.steps, args.procs, args.batched_calls
     tag = f"batched x{n}" + (f" x{procs} procs" if procs > 1 else "")
-    return [
+    w = args.workers
+    rows: list[tuple[str, Callable[[], dict[str, float]]]] = [
         ("Pusher-v5 + 424x240 depth", lambda: bench_anchor(args.anchor_steps)),
         ("InspectSurface-v0 (image)", lambda: bench_variant(True, steps)),
         ("InspectSurfaceLite-v0", lambda: bench_variant(False, steps)),
+        (
+            "InspectSurfaceLite-v0, analytic rays",
+            lambda: bench_variant(False, steps, 0, "pipeline", **ANALYTIC),
+        ),
         ("Lite, surrogate perception", lambda: bench_variant(False, steps, 0, "surrogate")),
         (
             f"Lite {tag}, pipeline",
             lambda: bench_batched_procs(n, calls, procs, "pipeline"),
         ),
         (
+            f"Lite {tag}, pipeline, analytic rays",
+            lambda: bench_batched_procs(n, calls, procs, "pipeline", **ANALYTIC),
+        ),
+        (
             f"Lite {tag}, surrogate",
             lambda: bench_batched_procs(n, calls, procs, "surrogate"),
         ),
     ]
+    if w > 1:
+        rows.append(
+            (
+                f"Lite batched x{n * w} in {w} workers, surrogate",
+                lambda: bench_batched(n * w, calls, 0, "surrogate", workers=w),
+            )
+        )
+    return rows
 
 
 def _load() -> str:
@@ -224,6 +287,15 @@ def main(argv: list[str] | None = None) -> int:
         "--batched-calls", type=int, default=160, metavar="N", help="batched steps a round"
     )
     parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="W",
+        help="also run one batched env of num-envs x W scenes spread over W processes "
+        "(inspect_env.envs.vector_procs); its ratio to the one-process surrogate row is the "
+        "2-core scaling target",
+    )
+    parser.add_argument(
         "--repeat", type=int, default=1, metavar="N", help="interleaved rounds (medians)"
     )
     parser.add_argument(
@@ -246,16 +318,40 @@ def main(argv: list[str] | None = None) -> int:
             results[name].append(r)
     print(f"load average (1 min) {load0} before, {_load()} after; {args.repeat} round(s)")
     print(
-        f"{'variant':<36}{'steps/s':>10}{'RTF':>8}{'x anchor':>10}{'median ms':>11}{'p90 ms':>8}"
-        f"{'steps/cpu-s':>13}{'x anchor':>10}"
+        f"{'variant':<46}{'steps/s':>9}{'RTF':>7}{'x anchor':>9}{'median ms':>10}"
+        f"{'steps/cpu-s':>12}{'RTF/core':>9}{'x anchor':>9}  target"
     )
-    for name, runs in results.items():
-        m = {key: float(np.median([r[key] for r in runs])) for key in runs[0]}
+    medians = {
+        name: {key: float(np.median([r[key] for r in runs])) for key in runs[0]}
+        for name, runs in results.items()
+    }
+    single = next(
+        (
+            m
+            for k, m in medians.items()
+            if "batched" in k and "surrogate" in k and "procs" not in k and "workers" not in k
+        ),
+        None,
+    )
+    for name, m in medians.items():
+        m["core"] = m["steps_per_cpu_s"]
+        m["rtf_core"] = m["steps_per_cpu_s"] * m["real_time_factor"] / m["steps_per_s"]
+        if single is not None and "workers" in name:
+            m["x_single"] = m["steps_per_s"] / single["steps_per_s"]
+        verdicts = [
+            f"{text}: {'met' if m[key] >= bar else 'NOT met'}"
+            + (f" ({m[key]:.2f}x)" if key == "x_single" else "")
+            for key, bar, text in _targets(name)
+        ]
         print(
-            f"{name:<36}{m['steps_per_s']:>10.1f}{m['real_time_factor']:>8.2f}"
-            f"{m['x_anchor']:>10.2f}{m['median_ms']:>11.2f}{m['p90_ms']:>8.2f}"
-            f"{m['steps_per_cpu_s']:>13.1f}{m['x_anchor_cpu']:>10.2f}"
+            f"{name:<46}{m['steps_per_s']:>9.1f}{m['real_time_factor']:>7.2f}"
+            f"{m['x_anchor']:>9.2f}{m['median_ms']:>10.2f}"
+            f"{m['steps_per_cpu_s']:>12.1f}{m['rtf_core']:>9.2f}{m['x_anchor_cpu']:>9.2f}"
+            f"  {'; '.join(verdicts)}"
         )
-    print("batched rows: median / p90 ms are per env step (call time / num_envs); with --procs")
-    print("the steps/s columns are the processes' sum")
+    print("per core: steps/cpu-s and RTF/core count this process's CPU time (one core's work);")
+    print("whole machine: steps/s (wall), summed over processes with --procs; the workers row")
+    print("has no per-core figure (its CPU time is in the workers). Batched rows: median ms")
+    print("is per env step (call time / num_envs). Targets are issue 24's; its policy-sized")
+    print("depth observation (RTF >= 15) is not built, so it has no row.")
     return 0

@@ -21,3 +21,20 @@ def test_anchor_renders_depth_each_step():
     r = bench_env.bench_anchor(steps=3)
     assert r["steps_per_s"] > 0
     assert r["real_time_factor"] / r["steps_per_s"] == pytest.approx(0.05)  # Pusher-v5 dt
+
+
+def test_targets_name_issue_24_bars_per_row():
+    assert bench_env._targets("Lite batched x16, surrogate") == [
+        ("core", 5000.0, ">= 5,000 steps/s/core")
+    ]
+    assert bench_env._targets("Lite batched x16, pipeline, analytic rays")[0][1] == 1000.0
+    assert bench_env._targets("InspectSurfaceLite-v0, analytic rays") == [
+        ("rtf_core", 15.0, "RTF >= 15")
+    ]
+    image = bench_env._targets("InspectSurface-v0 (image)")
+    assert [t[1] for t in image] == [5.0, 6.0]
+    assert bench_env._targets("Lite batched x32 in 2 workers, surrogate")[0][:2] == (
+        "x_single",
+        1.8,
+    )
+    assert bench_env._targets("Lite, surrogate perception") == []
