@@ -108,6 +108,10 @@ class EnvConfig:
     # the ROI ray cast of the image-free pipeline: "mujoco" (mj_multiRay) or "analytic"
     # (inspect_env.sensing.analytic_ray: closed forms, Newton on the smooth height field)
     raycast_method: str = "mujoco"
+    # the image env's depth observation: "render" (the rendered full frame, decimated) or
+    # "raycast" (only the observation's pixels ray-cast, and perception on the ray-cast ROI
+    # as in the image-free env: no render at all)
+    depth_obs_source: str = "render"
 
     def __post_init__(self) -> None:
         _check_speed_options(self)
@@ -184,7 +188,7 @@ class EnvConfig:
             raise ConfigError(
                 "perception_model 'surrogate' makes no depth image: use include_depth=False"
             )
-        if self.include_depth and self.depth_source == "raycast":
+        if self.include_depth and self.depth_source == "raycast" and not self._obs_raycast:
             raise ConfigError(
                 "include_depth needs the full frame: use depth_source 'render' or 'auto'"
             )
@@ -204,9 +208,13 @@ class EnvConfig:
         return 1.0 / self.ctrl_hz
 
     @property
+    def _obs_raycast(self) -> bool:
+        return self.include_depth and self.depth_obs_source == "raycast"
+
+    @property
     def uses_raycast(self) -> bool:
         return self.depth_source == "raycast" or (
-            self.depth_source == "auto" and not self.include_depth
+            self.depth_source == "auto" and (not self.include_depth or self._obs_raycast)
         )
 
     @property
@@ -223,6 +231,14 @@ def _check_speed_options(cfg: EnvConfig) -> None:
         cfg.raycast_method in RAYCAST_METHODS,
         f"raycast_method must be one of {RAYCAST_METHODS}, got {cfg.raycast_method!r}",
     )
+    require(
+        cfg.depth_obs_source in ("render", "raycast"),
+        f"depth_obs_source must be 'render' or 'raycast', got {cfg.depth_obs_source!r}",
+    )
+    if cfg.depth_obs_source == "raycast" and cfg.depth_source == "render":
+        raise ConfigError(
+            "depth_obs_source 'raycast' renders nothing: use depth_source 'auto' or 'raycast'"
+        )
 
 
 def paper_overrides() -> dict[str, Any]:

@@ -125,6 +125,7 @@ class InspectSurfaceEnv(gym.Env):
             self.sim.idx.site_camera,
             keep_depth=self.cfg.include_depth,
             raycast_method=self.cfg.raycast_method,
+            obs_pixels=self._obs_pixels(),
         )
         self._truth_now: AxisTruth | None = None
         self._rgb: Any = None
@@ -139,6 +140,15 @@ class InspectSurfaceEnv(gym.Env):
         self.task = self.cfg.task
         self._action_scale = self.task.action_scale
         self._workspace = np.asarray(self.task.workspace_m, dtype=float)
+
+    def _obs_pixels(self) -> tuple[NDArray, NDArray] | None:
+        """The full-frame pixels the depth observation samples (``encode_depth``'s), when the
+        observation is ray-cast (``depth_obs_source="raycast"``)."""
+        if not (self.cfg.include_depth and self.cfg.depth_obs_source == "raycast"):
+            return None
+        h, w = self.obs_cfg.depth_shape
+        H, W = self.intrinsics.height, self.intrinsics.width
+        return (np.arange(w) * W) // w, (np.arange(h) * H) // h
 
     # --- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):

@@ -30,14 +30,18 @@ from inspect_env.sensing.analytic_ray import AnalyticScene
 RAYCAST_METHODS = ("mujoco", "analytic")
 
 
-class RoiRaycaster:
-    """Depth of the ROI crop [m, planar z] by ray casting; 0 where a ray hits nothing."""
+class PixelRaycaster:
+    """Depth [m, planar z] at the pixels ``vs x us`` of a frame with ``intrinsics``, by ray
+    casting; 0 where a ray hits nothing. ``self.intrinsics`` are those of the small image the
+    cast delivers (focal lengths and principal point scaled by the pixel spacing, so the depth
+    error model, which reads its scale from fx, gives each pixel the full frame's noise)."""
 
     def __init__(
         self,
         model: mujoco.MjModel,
         intrinsics: Intrinsics,
-        perception: PerceptionConfig,
+        us: NDArray,
+        vs: NDArray,
         max_range_m: float = 2.0,
         method: str = "mujoco",
     ) -> None:
@@ -48,19 +52,17 @@ class RoiRaycaster:
         self.model = model
         self.method = method
         self._analytic = AnalyticScene(model) if method == "analytic" else None
-        roi = default_roi(intrinsics, perception)
-        s = roi.stride
-        us, vs = np.arange(roi.u0, roi.u1, s), np.arange(roi.v0, roi.v1, s)
         w, h = len(us), len(vs)
+        su = (us[-1] - us[0]) / (w - 1) if w > 1 else 1.0
+        sv = (vs[-1] - vs[0]) / (h - 1) if h > 1 else 1.0
         self.intrinsics = Intrinsics(
-            intrinsics.fx / s,
-            intrinsics.fy / s,
-            (intrinsics.cx - roi.u0) / s,
-            (intrinsics.cy - roi.v0) / s,
+            intrinsics.fx / su,
+            intrinsics.fy / sv,
+            (intrinsics.cx - us[0]) / su,
+            (intrinsics.cy - vs[0]) / sv,
             w,
             h,
         )
-        self.perception_config = replace(perception, roi_px=min(w, h), stride=1)
         self._shape = (h, w)
         u, v = np.meshgrid(us, vs)
         rays = np.stack(
@@ -110,3 +112,22 @@ class RoiRaycaster:
         )
         z = np.where(self._dist >= 0, self._dist / self._norm, 0.0)
         return z.reshape(self._shape).astype(np.float32)
+
+
+class RoiRaycaster(PixelRaycaster):
+    """Depth of the ROI crop [m, planar z] by ray casting; 0 where a ray hits nothing."""
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        intrinsics: Intrinsics,
+        perception: PerceptionConfig,
+        max_range_m: float = 2.0,
+        method: str = "mujoco",
+    ) -> None:
+        roi = default_roi(intrinsics, perception)
+        s = roi.stride
+        us, vs = np.arange(roi.u0, roi.u1, s), np.arange(roi.v0, roi.v1, s)
+        super().__init__(model, intrinsics, us, vs, max_range_m, method)
+        w, h = len(us), len(vs)
+        self.perception_config = replace(perception, roi_px=min(w, h), stride=1)

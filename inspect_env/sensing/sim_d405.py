@@ -37,7 +37,7 @@ from inspect_env.sensing.depth_noise import (
     apply_depth_noise,
     sample_episode_error,
 )
-from inspect_env.sensing.raycast import RoiRaycaster
+from inspect_env.sensing.raycast import PixelRaycaster, RoiRaycaster
 from inspect_env.sensing.surrogate import SurrogatePerception
 
 SOURCES = ("render", "raycast", "surrogate")
@@ -70,6 +70,9 @@ class SimD405:
             ``render``, the ROI crop for ``raycast``; the image env, the twin's camera).
         raycast_method: the ``raycast`` source's ray caster
             (``inspect_env.sensing.raycast.RAYCAST_METHODS``).
+        obs_pixels: ``(us, vs)``, full-frame pixel columns and rows: with the ``raycast``
+            source and ``keep_depth``, the kept depth is these pixels' (ray-cast, through the
+            error model) instead of the ROI crop: a policy-sized image without a render.
     """
 
     def __init__(
@@ -81,6 +84,7 @@ class SimD405:
         site_id: int,
         keep_depth: bool = False,
         raycast_method: str = "mujoco",
+        obs_pixels: tuple[NDArray, NDArray] | None = None,
     ) -> None:
         if source not in SOURCES:
             raise ConfigError(f"unknown depth source {source!r}; valid: {', '.join(SOURCES)}")
@@ -96,6 +100,13 @@ class SimD405:
         )
         self._surrogate = (
             SurrogatePerception(intrinsics, perception) if source == "surrogate" else None
+        )
+        if obs_pixels is not None and not (source == "raycast" and keep_depth):
+            raise ConfigError("obs_pixels needs the raycast source with keep_depth")
+        self._obs_caster = (
+            PixelRaycaster(model, intrinsics, *obs_pixels, method=raycast_method)
+            if obs_pixels is not None
+            else None
         )
         self.noise: DepthNoiseConfig | None = None
         self.episode_error: DepthEpisodeError | None = None
@@ -114,8 +125,9 @@ class SimD405:
     def set_surface(self, surface: Any) -> None:
         """The episode's :class:`~inspect_env.scene.surfaces.Surface` (read by the analytic ray
         cast on height fields; the other sources need nothing of the scene)."""
-        if self._raycaster is not None:
-            self._raycaster.set_surface(surface)
+        for caster in (self._raycaster, self._obs_caster):
+            if caster is not None:
+                caster.set_surface(surface)
 
     def capture(
         self,
@@ -143,7 +155,13 @@ class SimD405:
             depth, self.depth_intrinsics, self.noise, self._rng, self.episode_error
         )
         kept = noisy if self.keep_depth else None
-        return Frame(self.estimate(noisy), kept, T_base_tcp, t_s)
+        estimate = self.estimate(noisy)
+        if self._obs_caster is not None:  # the policy's image: its own pixels, its own noise
+            obs_depth = self._obs_caster.capture(data, self.site_id)
+            kept = apply_depth_noise(
+                obs_depth, self._obs_caster.intrinsics, self.noise, self._rng, self.episode_error
+            )
+        return Frame(estimate, kept, T_base_tcp, t_s)
 
     def estimate(self, depth_m: NDArray[np.float32]) -> NormalEstimate:
         """The perception estimate of a depth image this sensor delivers (the ROI crop for
