@@ -202,6 +202,7 @@ TARGETS: dict[str, list[tuple[str, float, str]]] = {
         ("rtf_core", 5.0, "RTF >= 5"),
         ("x_anchor_cpu", 6.0, ">= 6x anchor"),
     ],
+    "InspectSurface-v0, ray-cast depth obs": [("rtf_core", 15.0, "RTF >= 15")],
     "InspectSurfaceLite-v0": [("rtf_core", 15.0, "RTF >= 15")],
 }  # the batched rows' targets: _targets
 
@@ -226,6 +227,12 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
     rows: list[tuple[str, Callable[[], dict[str, float]]]] = [
         ("Pusher-v5 + 424x240 depth", lambda: bench_anchor(args.anchor_steps)),
         ("InspectSurface-v0 (image)", lambda: bench_variant(True, steps)),
+        (
+            "InspectSurface-v0, ray-cast depth obs, analytic",
+            lambda: bench_variant(
+                True, steps, 0, "pipeline", depth_obs_source="raycast", **ANALYTIC
+            ),
+        ),
         ("InspectSurfaceLite-v0", lambda: bench_variant(False, steps)),
         (
             "InspectSurfaceLite-v0, analytic rays",
@@ -352,6 +359,5 @@ def main(argv: list[str] | None = None) -> int:
     print("per core: steps/cpu-s and RTF/core count this process's CPU time (one core's work);")
     print("whole machine: steps/s (wall), summed over processes with --procs; the workers row")
     print("has no per-core figure (its CPU time is in the workers). Batched rows: median ms")
-    print("is per env step (call time / num_envs). Targets are issue 24's; its policy-sized")
-    print("depth observation (RTF >= 15) is not built, so it has no row.")
+    print("is per env step (call time / num_envs). Targets are issue 24's.")
     return 0

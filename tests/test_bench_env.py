@@ -37,4 +37,7 @@ def test_targets_name_issue_24_bars_per_row():
         "x_single",
         1.8,
     )
+    assert bench_env._targets("InspectSurface-v0, ray-cast depth obs, analytic") == [
+        ("rtf_core", 15.0, "RTF >= 15")
+    ]
     assert bench_env._targets("Lite, surrogate perception") == []
