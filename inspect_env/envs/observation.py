@@ -10,7 +10,9 @@ Layout (a ``gymnasium.spaces.Dict``; every entry float32 unless stated):
 key                 shape     meaning [units, frame]
 =================== ========= =================================================================
 depth (image env)   (h, w, 1) uint8 depth image, decimated: ``round(z / depth_max_m * 255)``,
-                              0 = no data (z [m], planar, cam frame); for CNN policies
+                              0 = no data (z [m], planar, cam frame); for CNN policies. The
+                              same pixels either from the rendered frame (default) or ray-cast
+                              alone (``EnvConfig.depth_obs_source="raycast"``: no render)
 normal_cam          (3,)      estimated unit surface normal, toward the camera [cam]
 pivot_cam           (3,)      estimated pivot (optical-axis hit point) [m, cam]
 perception_valid    (1,)      1.0 if the estimate is valid, else 0.0
