@@ -168,6 +168,25 @@ def test_python_servo_fallback_steps_each_arm():
     assert sims[0].data.time == 0.0
 
 
+def _sb3_lockstep(a_env, b_env, n: int, steps: int, seed: int) -> None:
+    """Step two SB3 VecEnvs with the same random actions; the same results each step."""
+    _same(a_env.reset(), b_env.reset(), "reset")
+    rng = np.random.default_rng(seed)
+    for k in range(steps):
+        a = _actions(rng, n)
+        a_env.step_async(a)
+        b_env.step_async(a)
+        (o1, r1, d1, i1), (o2, r2, d2, i2) = a_env.step_wait(), b_env.step_wait()
+        _same(o1, o2, f"obs {k}")
+        _same(r1, r2, f"rew {k}")
+        _same(d1, d2, f"done {k}")
+        for x, y in zip(i1, i2, strict=True):
+            assert sorted(x) == sorted(y), k
+            _same(x.get("terminal_observation", {}), y.get("terminal_observation", {}), k)
+            assert x["TimeLimit.truncated"] == y["TimeLimit.truncated"]
+            _same(x["error_deg"], y["error_deg"], f"info {k}")
+
+
 def test_sb3_adapter_equals_dummy_vec_env():
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -183,21 +202,7 @@ def test_sb3_adapter_equals_dummy_vec_env():
     try:
         ours.seed(21)
         ref.seed(21)
-        _same(ours.reset(), ref.reset(), "reset")
-        rng = np.random.default_rng(1)
-        for k in range(35):
-            a = _actions(rng, n)
-            ours.step_async(a)
-            ref.step_async(a)
-            (o1, r1, d1, i1), (o2, r2, d2, i2) = ours.step_wait(), ref.step_wait()
-            _same(o1, o2, f"obs {k}")
-            _same(r1, r2, f"rew {k}")
-            _same(d1, d2, f"done {k}")
-            for x, y in zip(i1, i2, strict=True):
-                assert sorted(x) == sorted(y), k
-                _same(x.get("terminal_observation", {}), y.get("terminal_observation", {}), k)
-                assert x["TimeLimit.truncated"] == y["TimeLimit.truncated"]
-                _same(x["error_deg"], y["error_deg"], f"info {k}")
+        _sb3_lockstep(ours, ref, n, 35, seed=1)
     finally:
         ours.close()
         ref.close()
@@ -276,18 +281,7 @@ def test_sb3_adapter_with_workers_equals_in_process():
     try:
         two.seed(3)
         one.seed(3)
-        _same(two.reset(), one.reset(), "reset")
-        rng = np.random.default_rng(4)
-        for k in range(20):
-            a = _actions(rng, 4)
-            two.step_async(a)
-            one.step_async(a)
-            (o1, r1, d1, i1), (o2, r2, d2, i2) = two.step_wait(), one.step_wait()
-            _same(o1, o2, f"obs {k}")
-            _same(r1, r2, f"rew {k}")
-            _same(d1, d2, f"done {k}")
-            for x, y in zip(i1, i2, strict=True):
-                _same(x.get("terminal_observation", {}), y.get("terminal_observation", {}), k)
+        _sb3_lockstep(two, one, 4, 20, seed=4)
         assert two.get_attr("_step_index") == one.get_attr("_step_index")
         assert two.env_is_wrapped(gym.Env) == [True] * 4
     finally:

@@ -53,7 +53,50 @@ class BatchActionError(ActionError):
         return (type(self), (self.failures,))
 
 
-class InspectSurfaceVectorEnv(VectorEnv):
+class BatchedEnv(VectorEnv):
+    """What the in-process and the process-spread batched envs share: ``step`` from
+    ``step_envs``, the observation batch ``self._obs``, the batch's shape check."""
+
+    num_envs: int
+    _obs: dict[str, NDArray]
+
+    def step(self, actions):
+        rewards, terminated, truncated, per_env = self.step_envs(actions)
+        infos = batch_infos(list(enumerate(per_env)), self.num_envs)
+        return self._copy_obs(), rewards, terminated, truncated, infos
+
+    def step_envs(
+        self, actions: Any
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], list[dict[str, Any]]]:
+        raise NotImplementedError
+
+    def _check_shape(self, actions: Any) -> NDArray:
+        arr = np.asarray(actions)
+        if arr.shape != (self.num_envs, 6):
+            raise ActionError(
+                f"actions must have shape ({self.num_envs}, 6) (one camera twist per env), "
+                f"got {arr.shape}"
+            )
+        return arr
+
+    def _reset_args(
+        self, seed: int | list[int | None] | None, options: dict[str, Any] | None
+    ) -> tuple[list[int | None], dict[str, Any], NDArray[np.bool_]]:
+        """A reset's per-env seeds, its options without ``reset_mask``, and the mask."""
+        options = dict(options or {})
+        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
+        return _seeds(seed, self.num_envs), options, mask
+
+    @property
+    def observations(self) -> dict[str, NDArray]:
+        """The current batch of observations (views; copy before keeping)."""
+        return self._obs
+
+    def _copy_obs(self) -> dict[str, NDArray]:
+        return {key: value.copy() for key, value in self._obs.items()}
+
+
+class InspectSurfaceVectorEnv(BatchedEnv):
     """N :class:`InspectSurfaceEnv` stepped per call; see the module docstring."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -65,13 +108,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **env_kwargs: Any,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-        mode = AutoresetMode(autoreset_mode)
-        if mode not in AUTORESET_MODES:
-            raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}")
-        if env_kwargs.get("render_mode") is not None:
-            raise ValueError("the batched env does not render; use gymnasium.make for that")
+        mode = check_batch_args(num_envs, autoreset_mode, env_kwargs)
         env_kwargs.pop("render_mode", None)
         episode_s = env_kwargs.pop("episode_s", EPISODE_S)
         self.envs = [InspectSurfaceEnv(**env_kwargs) for _ in range(num_envs)]
@@ -103,9 +140,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray], dict[str, Any]]:
-        seeds = _seeds(seed, self.num_envs)
-        options = dict(options or {})
-        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
+        seeds, options, mask = self._reset_args(seed, options)
         self.last_reset_infos: dict[int, dict[str, Any]] = {}
         for i in np.flatnonzero(mask).tolist():
             obs, info = self.envs[i].reset(seed=seeds[i], options=options or None)
@@ -117,11 +152,6 @@ class InspectSurfaceVectorEnv(VectorEnv):
         return self._copy_obs(), infos
 
     # --- step --------------------------------------------------------------------------------
-    def step(self, actions):
-        rewards, terminated, truncated, per_env = self.step_envs(actions)
-        infos = batch_infos(list(enumerate(per_env)), self.num_envs)
-        return self._copy_obs(), rewards, terminated, truncated, infos
-
     def step_envs(
         self, actions: Any
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], list[dict[str, Any]]]:
@@ -159,12 +189,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
     def _check_actions(self, actions: Any) -> NDArray[np.float32]:
         """The clipped float32 ``(N, 6)`` batch, or :class:`BatchActionError` before anything
         runs. Rows of envs about to be reset are ignored (as ``SyncVectorEnv`` does)."""
-        arr = np.asarray(actions)
-        if arr.shape != (self.num_envs, 6):
-            raise ActionError(
-                f"actions must have shape ({self.num_envs}, 6) (one camera twist per env), "
-                f"got {arr.shape}"
-            )
+        arr = self._check_shape(actions)
         failures = self.action_failures(arr)
         if failures:
             raise BatchActionError(failures)
@@ -189,17 +214,9 @@ class InspectSurfaceVectorEnv(VectorEnv):
         return failures
 
     # --- observations ------------------------------------------------------------------------
-    @property
-    def observations(self) -> dict[str, NDArray]:
-        """The current batch of observations (views; copy before keeping)."""
-        return self._obs
-
     def _put_obs(self, i: int, obs: dict[str, NDArray]) -> None:
         for key, value in obs.items():
             self._obs[key][i] = value
-
-    def _copy_obs(self) -> dict[str, NDArray]:
-        return {key: value.copy() for key, value in self._obs.items()}
 
     # --- per-env attributes and methods (the same calls as the process-spread env's) ---------
     def env_attr(self, name: str, indices: list[int]) -> list[Any]:
@@ -213,6 +230,21 @@ class InspectSurfaceVectorEnv(VectorEnv):
     def close_extras(self, **kwargs: Any) -> None:
         for env in self.envs:
             env.close()
+
+
+def check_batch_args(
+    num_envs: Any, autoreset_mode: AutoresetMode | str, env_kwargs: dict[str, Any]
+) -> AutoresetMode:
+    """The checks of a batched env's arguments (in-process or spread over processes); returns
+    the autoreset mode."""
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    mode = AutoresetMode(autoreset_mode)
+    if mode not in AUTORESET_MODES:
+        raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}")
+    if env_kwargs.get("render_mode") is not None:
+        raise ValueError("the batched env does not render; use gymnasium.make for that")
+    return mode
 
 
 def batch_infos(items: list[tuple[int, dict[str, Any]]], n: int) -> dict[str, Any]:

@@ -25,14 +25,12 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from inspect_env.core.errors import ActionError
 from inspect_env.envs.vector import (
-    AUTORESET_MODES,
     BatchActionError,
+    BatchedEnv,
     InspectSurfaceVectorEnv,
-    _reset_mask,
-    _seeds,
     batch_infos,
+    check_batch_args,
 )
 
 
@@ -86,7 +84,7 @@ def _worker(conn: Connection, num_envs: int, kwargs: dict[str, Any]) -> None:
             conn.send(("error", exc))
 
 
-class InspectSurfaceProcVectorEnv(VectorEnv):
+class InspectSurfaceProcVectorEnv(BatchedEnv):
     """``num_envs`` scenes in ``workers`` processes; see the module docstring."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -99,13 +97,7 @@ class InspectSurfaceProcVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **env_kwargs: Any,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-        mode = AutoresetMode(autoreset_mode)
-        if mode not in AUTORESET_MODES:
-            raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}")
-        if env_kwargs.get("render_mode") is not None:
-            raise ValueError("the batched env does not render; use gymnasium.make for that")
+        mode = check_batch_args(num_envs, autoreset_mode, env_kwargs)
         self.ranges = split(num_envs, workers)
         self.num_envs = num_envs
         self.autoreset_mode = mode
@@ -164,9 +156,7 @@ class InspectSurfaceProcVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray], dict[str, Any]]:
-        seeds = _seeds(seed, self.num_envs)
-        options = dict(options or {})
-        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
+        seeds, options, mask = self._reset_args(seed, options)
         payloads = []
         for start, stop in self.ranges:
             opts = {**options, "reset_mask": mask[start:stop].copy()}
@@ -179,21 +169,11 @@ class InspectSurfaceProcVectorEnv(VectorEnv):
         items = sorted(self.last_reset_infos.items())
         return self._copy_obs(), batch_infos(items, self.num_envs)
 
-    def step(self, actions):
-        rewards, terminated, truncated, per_env = self.step_envs(actions)
-        infos = batch_infos(list(enumerate(per_env)), self.num_envs)
-        return self._copy_obs(), rewards, terminated, truncated, infos
-
     def step_envs(
         self, actions: Any
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], list[dict[str, Any]]]:
         """As :meth:`InspectSurfaceVectorEnv.step_envs`, the batches stepped in parallel."""
-        arr = np.asarray(actions)
-        if arr.shape != (self.num_envs, 6):
-            raise ActionError(
-                f"actions must have shape ({self.num_envs}, 6) (one camera twist per env), "
-                f"got {arr.shape}"
-            )
+        arr = self._check_shape(actions)
         self._refuse_bad(arr)
         replies = self._send_all("step", [arr[a:b] for a, b in self.ranges])
         rewards = np.concatenate([r[0] for r in replies])
@@ -215,14 +195,6 @@ class InspectSurfaceProcVectorEnv(VectorEnv):
             failures.update({a + i: why for i, why in found.items()})
         if failures:
             raise BatchActionError(failures)
-
-    @property
-    def observations(self) -> dict[str, NDArray]:
-        """The current batch of observations (views; copy before keeping)."""
-        return self._obs
-
-    def _copy_obs(self) -> dict[str, NDArray]:
-        return {key: value.copy() for key, value in self._obs.items()}
 
     # --- per-env attributes and methods (what stable-baselines3's VecEnv asks for) ------------
     def _by_worker(self, indices: list[int]) -> list[list[int]]:
