@@ -137,3 +137,32 @@ def test_analytic_and_mujoco_estimates_agree_on_smooth_kinds():
         runs.append(np.array(trace))
         env.close()
     np.testing.assert_allclose(runs[0], runs[1], atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["plane", "sphere", "cyl_concave", "wavy", "freeform"])
+def test_full_field_of_view_agrees_with_mj_multiray(kind):
+    """The depth observation's 60 x 106 rays over the whole view (table, edges, far hits beyond
+    the range kept as MuJoCo keeps them): the same rays hit; distances within the sag, and
+    within a few mm only where rays graze the concave cylinder's clipped rim (a kink)."""
+    from inspect_env.sensing.raycast import PixelRaycaster
+
+    env = InspectSurfaceEnv(
+        include_depth=False, surface_kinds=(kind,), initial_error_deg=(30.0, 45.0)
+    )
+    us, vs = np.arange(0, 424, 4), np.arange(0, 240, 4)
+    ref = PixelRaycaster(env.model, env.intrinsics, us, vs)
+    got = PixelRaycaster(env.model, env.intrinsics, us, vs, method="analytic")
+    site = env.sim.idx.site_camera
+    for seed in range(4):
+        env.reset(seed=seed)
+        got.set_surface(env.episode.surface)
+        z_ref, z_got = ref.capture(env.data, site), got.capture(env.data, site)
+        np.testing.assert_array_equal(z_ref > 0, z_got > 0)
+        dz = np.abs(z_ref - z_got)[z_ref > 0]
+        if kind in ("plane", "sphere"):
+            assert dz.max() == 0.0
+        elif kind == "cyl_concave":
+            assert dz.max() < 5e-3 and np.mean(dz > HFIELD_TOL_M) < 0.05  # the rim rays
+        else:
+            assert dz.max() < HFIELD_TOL_M
+    env.close()

@@ -20,9 +20,12 @@ geometry, to rounding (< 1e-9 m). On a height field MuJoCo hits the piecewise-li
 triangulation of the 96 x 96 grid (4.6 mm cells) and this module the smooth surface those
 nodes sample, so the two differ by the triangulation's sag, at most ``kappa * cell^2 / 8``
 along the normal (about 0.03 mm for the most curved wavy surface, below 0.01 mm for most
-scenes; the test bounds the measured difference).
+scenes; the test bounds the measured difference). Where the smooth function has a kink (the
+concave cylinder's rim, clipped at 98 % of the radius, where the slope drops from ~5 to 0) the
+triangulation cuts the corner within one cell: rays that graze the rim differ by up to a few
+mm (2.8 mm measured over the full field of view; the ROI rarely sees the rim).
 
-A ray is handed to MuJoCo instead (``mj_ray``, one by one: there are few) wherever the
+A ray is handed to MuJoCo instead (one ``mj_multiRay`` over those rays) wherever the
 closed form could pick the wrong root: on a height field, when it enters the box through a
 side or the bottom, when its hit lies within one grid cell of the field's edge, or when the
 field is steep enough along the ray that ``f`` need not be monotonic (then several roots are
@@ -45,6 +48,7 @@ _MISS = np.inf
 _GEOM = mujoco.mjtGeom
 _HFIELD_ITERS = 12  # Newton iterations at most (2-3 from the tangent plane)
 _NEWTON_STEP_M = 1e-6  # Newton step below which a height-field root is taken as found
+_MJ_CUTOFF_M = 1e3  # mj_multiRay's cutoff for the doubtful rays (the range is applied after)
 _MONOTONE_MARGIN = 0.8  # f is monotonic along a ray where G tan(angle) < this (G: gradient bound)
 
 
@@ -129,8 +133,7 @@ class AnalyticScene:
         self.group = group
         self.surface: Surface | None = None
         self._grad: tuple[Surface, F] | None = None  # |grad h| on the grid, per surface
-        self.fallback_rays = 0  # rays of the last cast that went to mj_ray (for tests, profiles)
-        self._gid = np.zeros(1, dtype=np.int32)
+        self.fallback_rays = 0  # rays of the last cast MuJoCo cast (for tests, profiles)
         self._groups = np.zeros(6, dtype=np.uint8)
         self._groups[group] = 1
         self._casters: dict[int, Callable[[F, F, F], F]] = {
@@ -158,6 +161,7 @@ class AnalyticScene:
         """Distances [m] along unit ``dirs`` (n, 3) [world] from ``origin``; -1 on a miss."""
         m = self.model
         best = np.full(len(dirs), _MISS)
+        plane_best = np.full(len(dirs), _MISS)
         self.fallback_rays = 0
         for g in np.flatnonzero(m.geom_group == self.group).tolist():
             o, d = _to_local(origin, dirs, data.geom_xpos[g], data.geom_xmat[g])
@@ -166,8 +170,15 @@ class AnalyticScene:
                 t = self._hfield(data, g, o, d, origin, dirs)
             else:
                 t = self._casters[kind](o, d, m.geom_size[g])
+                if kind == int(_GEOM.mjGEOM_PLANE):
+                    # MuJoCo's cutoff is a bounding-volume test, which a plane always passes:
+                    # its hits beyond the range are kept, as mj_multiRay keeps them
+                    plane_best = np.fmin(plane_best, t)
+                    continue
             best = np.fmin(best, t)
-        return np.where(best <= max_range_m, best, -1.0)
+        best = np.where(best <= max_range_m, best, _MISS)
+        best = np.fmin(best, plane_best)
+        return np.where(np.isfinite(best), best, -1.0)
 
     # --- height field ------------------------------------------------------------------------
     def _grad_grid(self, surface: Surface, n: int, half: F) -> F:
@@ -223,21 +234,44 @@ class AnalyticScene:
             ok &= np.isfinite(t)
             p = o + t[:, None] * dd
             edge = (np.abs(p[:, 0]) > half[0] - cell) | (np.abs(p[:, 1]) > half[1] - cell)
-            # f monotonic: the one root; outside [a, b] the ray misses the field
+            # f monotonic on [a, b]: a root there is the one root; a root outside [a, b] is a
+            # miss only if f stays above the field to the exit (Newton may have left [a, b]
+            # for another root beyond it while one lies inside)
             inside = (t >= a) & (t <= b)
+            gone = np.flatnonzero(~inside & ok & ~steep)
+            if gone.size:
+                f_exit, _ = F_t(b[gone], gone)
+                ok[gone[f_exit <= 0]] = False
             bad = steep | ~ok | (edge & inside)
             doubt[idx[bad]] = True
             good = ~bad & inside
             out[idx[good]] = t[good]
         rays = np.flatnonzero(doubt)
         self.fallback_rays = int(rays.size)
-        for i in rays.tolist():  # MuJoCo's own hit of this geom, for the doubtful rays
-            out[i] = self._mj_ray_geom(data, g, origin, dirs[i])
+        if rays.size:  # MuJoCo's own hit of this geom, for the doubtful rays
+            out[rays] = self._mj_rays_geom(data, g, origin, dirs[rays])
         return out
 
-    def _mj_ray_geom(self, data: mujoco.MjData, g: int, origin: F, direction: F) -> float:
-        dist = mujoco.mj_ray(self.model, data, origin, direction, self._groups, 1, -1, self._gid)
-        return float(dist) if dist >= 0 and int(self._gid[0]) == g else _MISS
+    def _mj_rays_geom(self, data: mujoco.MjData, g: int, origin: F, dirs: F) -> F:
+        """``mj_multiRay`` distances of ``dirs`` where geom ``g`` is the nearest hit (a nearer
+        table hit is the table caster's), else a miss."""
+        n = len(dirs)
+        dist, gid = np.zeros(n), np.zeros(n, dtype=np.int32)
+        mujoco.mj_multiRay(
+            self.model,
+            data,
+            origin,
+            np.ascontiguousarray(dirs).ravel(),
+            self._groups,
+            1,
+            -1,
+            gid,
+            dist,
+            None,
+            n,
+            _MJ_CUTOFF_M,
+        )
+        return np.where((dist >= 0) & (gid == g), dist, _MISS)
 
 
 def _field_fn(kind, params, o: F, d: F, z_off: float):
