@@ -11,6 +11,7 @@ import pytest
 from inspect_env.controllers.policy import AdmittancePolicy
 from inspect_env.core.errors import ConfigError
 from inspect_env.envs.env import InspectSurfaceEnv
+from inspect_env.scene.surfaces import height_field
 from inspect_env.sensing.analytic_ray import AnalyticScene, ray_cylinder
 
 # The height field's triangulation against its smooth function: kappa * cell^2 / 8 along the
@@ -61,7 +62,7 @@ def test_analytic_hits_agree_with_mj_multiray(kind, tol):
     frames = 0
     for env, dirs, origin in _states(kind, range(4)):
         scene = AnalyticScene(env.model)
-        scene.set_surface(env.episode.surface)
+        scene.set_height_field(height_field(env.episode.surface))
         assert scene.supported()
         got = scene.cast(env.data, origin, dirs, 2.0)
         want = _mujoco(env, origin, dirs)
@@ -86,7 +87,7 @@ def test_height_field_rays_at_the_edge_go_to_mujoco():
     d = R @ np.array([-1.0, 0.0, -0.02])
     dirs = (d / np.linalg.norm(d))[None, :]
     scene = AnalyticScene(env.model)
-    scene.set_surface(env.episode.surface)
+    scene.set_height_field(height_field(env.episode.surface))
     got = scene.cast(env.data, origin, dirs, 2.0)
     want = _mujoco(env, origin, dirs)
     assert scene.fallback_rays == 1
@@ -155,7 +156,7 @@ def test_full_field_of_view_agrees_with_mj_multiray(kind):
     site = env.sim.idx.site_camera
     for seed in range(4):
         env.reset(seed=seed)
-        got.set_surface(env.episode.surface)
+        got.set_height_field(height_field(env.episode.surface))
         z_ref, z_got = ref.capture(env.data, site), got.capture(env.data, site)
         np.testing.assert_array_equal(z_ref > 0, z_got > 0)
         dz = np.abs(z_ref - z_got)[z_ref > 0]

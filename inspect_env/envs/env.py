@@ -55,6 +55,7 @@ from inspect_env.robot.sim import ArmSim
 from inspect_env.scene.builder import SceneIndex, apply_surface, build_model, place_surface
 from inspect_env.scene.episode import Episode, sample_episode
 from inspect_env.scene.operators import Operator
+from inspect_env.scene.surfaces import height_field
 from inspect_env.scene.truth import AxisTruth, axis_truth
 from inspect_env.sensing.sim_d405 import Frame, SimD405
 
@@ -166,7 +167,7 @@ class InspectSurfaceEnv(gym.Env):
             )
         self.episode = episode
         self.sensor.reset(episode.noise, self.np_random)
-        self.sensor.set_surface(episode.surface)
+        self.sensor.set_height_field(height_field(episode.surface))
         self.operator.reset(self.np_random)
         self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
         self._prev_action = np.zeros(6)

@@ -334,6 +334,27 @@ def height(surface: Surface, x: F, y: F) -> F:
     return kind.height(surface.params, x, y)
 
 
+@dataclass(frozen=True)
+class BoundHeightField:
+    """A height-field kind bound to one surface's parameters: ``height(x, y)``,
+    ``gradient(x, y)`` (the analytic ray cast's ``HeightField``)."""
+
+    kind: HeightFieldKind
+    params: dict[str, float]
+
+    def height(self, x: F, y: F) -> F:
+        return self.kind.height(self.params, x, y)
+
+    def gradient(self, x: F, y: F) -> tuple[F, F]:
+        return self.kind.gradient(self.params, x, y)  # type: ignore[arg-type]
+
+
+def height_field(surface: Surface) -> BoundHeightField | None:
+    """The surface's height function, or None for a kind that is not a height field."""
+    kind = surface_kind(surface.kind)
+    return BoundHeightField(kind, surface.params) if isinstance(kind, HeightFieldKind) else None
+
+
 def normal_local(surface: Surface, p_local: F) -> F:
     """Outward unit normal [local frame] of the surface at (or nearest to) ``p_local`` [m]."""
     return surface_kind(surface.kind).normal(surface.params, p_local)

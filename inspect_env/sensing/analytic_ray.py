@@ -11,7 +11,8 @@ a closed form, so the ROI can be cast in a few numpy passes over all rays at onc
 - ``cyl_convex`` (``mjGEOM_CYLINDER``): the quadratic of the side, and the two end disks;
 - ``sphere`` (``mjGEOM_SPHERE``): the quadratic;
 - the height-field kinds (``mjGEOM_HFIELD``): the kind's own smooth ``height(x, y)`` (the
-  function :func:`inspect_env.scene.surfaces.hfield_grid` samples for MuJoCo's grid), root of
+  function ``inspect_env.scene.surfaces.hfield_grid`` samples for MuJoCo's grid; passed in as a
+  :class:`HeightField`, this layer imports nothing of the scene), root of
   ``f(t) = z(t) - h(x(t), y(t))`` by Newton steps with the kind's analytic gradient, from the
   tangent plane where the bundle's central ray meets the field (2 steps on the built-in kinds).
 
@@ -36,14 +37,24 @@ margin). A scene with any other visible geom (a mesh part) is cast by ``mj_multi
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Protocol
 
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
 
-from inspect_env.scene.surfaces import Surface, surface_kind
-
 F = NDArray[np.float64]
+
+
+class HeightField(Protocol):
+    """A surface ``z = height(x, y)`` in its local frame [m], with its gradient; the scene's
+    height-field kinds bound to their parameters (``scene.surfaces.height_field``)."""
+
+    def height(self, x: F, y: F) -> F: ...
+
+    def gradient(self, x: F, y: F) -> tuple[F, F]: ...
+
+
 _MISS = np.inf
 _GEOM = mujoco.mjtGeom
 _HFIELD_ITERS = 12  # Newton iterations at most (2-3 from the tangent plane)
@@ -124,15 +135,15 @@ def ray_cylinder(o: F, d: F, size: F) -> F:
 class AnalyticScene:
     """Casts rays against the visible geoms of one scene model (see the module docstring).
 
-    ``surface`` (:meth:`set_surface`) is the episode's surface, whose ``height`` a height
+    ``field`` (:meth:`set_height_field`) is the episode's height function, which a height
     field's rays use; the model's geom groups tell which geoms are visible now.
     """
 
     def __init__(self, model: mujoco.MjModel, group: int = 0) -> None:
         self.model = model
         self.group = group
-        self.surface: Surface | None = None
-        self._grad: tuple[Surface, F] | None = None  # |grad h| on the grid, per surface
+        self.field: HeightField | None = None
+        self._grad: tuple[HeightField, F] | None = None  # |grad h| on the grid, per field
         self.fallback_rays = 0  # rays of the last cast MuJoCo cast (for tests, profiles)
         self._groups = np.zeros(6, dtype=np.uint8)
         self._groups[group] = 1
@@ -143,15 +154,16 @@ class AnalyticScene:
             int(_GEOM.mjGEOM_CYLINDER): ray_cylinder,
         }
 
-    def set_surface(self, surface: Surface | None) -> None:
-        self.surface = surface
+    def set_height_field(self, field: HeightField | None) -> None:
+        """The visible height field's smooth function (None: the scene shows none)."""
+        self.field = field
 
     def supported(self) -> bool:
         """True if every visible geom has a closed form here."""
         for g in np.flatnonzero(self.model.geom_group == self.group).tolist():
             kind = int(self.model.geom_type[g])
             if kind == int(_GEOM.mjGEOM_HFIELD):
-                if self.surface is None or not hasattr(surface_kind(self.surface.kind), "height"):
+                if self.field is None:
                     return False
             elif kind not in self._casters:
                 return False
@@ -181,24 +193,21 @@ class AnalyticScene:
         return np.where(np.isfinite(best), best, -1.0)
 
     # --- height field ------------------------------------------------------------------------
-    def _grad_grid(self, surface: Surface, n: int, half: F) -> F:
-        if self._grad is None or self._grad[0] is not surface:
-            kind = surface_kind(surface.kind)
+    def _grad_grid(self, field: HeightField, n: int, half: F) -> F:
+        if self._grad is None or self._grad[0] is not field:
             xs = np.linspace(-half[0], half[0], n)
             ys = np.linspace(-half[1], half[1], n)
             X, Y = np.meshgrid(xs, ys)
-            Z = kind.height(surface.params, X, Y)
-            gy, gx = np.gradient(Z, ys, xs)
-            self._grad = (surface, np.hypot(gx, gy))
+            gy, gx = np.gradient(field.height(X, Y), ys, xs)
+            self._grad = (field, np.hypot(gx, gy))
         return self._grad[1]
 
     def _hfield(self, data, g: int, o: F, d: F, origin: F, dirs: F) -> F:
         """Rays against the smooth height field of the episode's surface (geom frame)."""
         m = self.model
-        surface = self.surface
-        if surface is None:
-            raise ValueError("AnalyticScene: a height field is visible but no surface was set")
-        kind = surface_kind(surface.kind)
+        field = self.field
+        if field is None:
+            raise ValueError("AnalyticScene: a height field is visible but none was set")
         hf = int(m.geom_dataid[g])
         size = m.hfield_size[hf]
         n_cols = int(m.hfield_ncol[hf])
@@ -218,7 +227,7 @@ class AnalyticScene:
         if idx.size:
             dd, a, b = d[idx], t_in[idx], t_out[idx]
             # f is monotonic along a ray where the slope bound G x tan(angle) < margin
-            grad = self._grad_grid(surface, n_cols, half)
+            grad = self._grad_grid(field, n_cols, half)
             p0 = o + a[:, None] * dd
             p1 = o + b[:, None] * dd
             xy_lo = np.minimum(p0[:, :2], p1[:, :2]).min(axis=0) - cell
@@ -228,8 +237,8 @@ class AnalyticScene:
             g_max = 1.25 * float(grad[c0[1] : c1[1] + 1, c0[0] : c1[0] + 1].max()) + 1e-3
             tan = np.hypot(dd[:, 0], dd[:, 1]) / np.maximum(-dd[:, 2], 1e-12)
             steep = (g_max * tan >= _MONOTONE_MARGIN) | (dd[:, 2] >= 0)
-            F_t = _field_fn(kind, surface.params, o, dd, z_off)
-            t0 = _tangent_start(kind, surface.params, o, dd, a, b, z_off)
+            F_t = _field_fn(field, o, dd, z_off)
+            t0 = _tangent_start(field, o, dd, a, b, z_off)
             t, ok = _newton(F_t, t0)
             ok &= np.isfinite(t)
             p = o + t[:, None] * dd
@@ -274,7 +283,7 @@ class AnalyticScene:
         return np.where((dist >= 0) & (gid == g), dist, _MISS)
 
 
-def _field_fn(kind, params, o: F, d: F, z_off: float):
+def _field_fn(field: HeightField, o: F, d: F, z_off: float):
     """``F(t, rows)``: f = z - h and df/dt along the rays ``rows`` (all when None) of (o, d)."""
 
     def F(t: F, rows: NDArray[np.intp] | None = None) -> tuple[F, F]:
@@ -282,8 +291,8 @@ def _field_fn(kind, params, o: F, d: F, z_off: float):
         x = o[0] + t * dr[:, 0]
         y = o[1] + t * dr[:, 1]
         z = o[2] + t * dr[:, 2]
-        gx, gy = kind.gradient(params, x, y)
-        f = z - (kind.height(params, x, y) - z_off)
+        gx, gy = field.gradient(x, y)
+        f = z - (field.height(x, y) - z_off)
         return f, dr[:, 2] - gx * dr[:, 0] - gy * dr[:, 1]
 
     return F
@@ -303,16 +312,16 @@ def _newton(F, t: F, step_tol: float = _NEWTON_STEP_M) -> tuple[F, NDArray[np.bo
     return t, np.abs(step) <= step_tol
 
 
-def _tangent_start(kind, params, o: F, d: F, a: F, b: F, z_off: float) -> F:
+def _tangent_start(field: HeightField, o: F, d: F, a: F, b: F, z_off: float) -> F:
     """Each ray's distance to the field's tangent plane where the bundle's central ray meets
     it (that ray found by Newton from its entry into the box)."""
     c = int(np.argmax(d @ d.mean(axis=0)))  # the ray nearest the bundle's mean direction
-    Fc = _field_fn(kind, params, o, d[c : c + 1], z_off)
+    Fc = _field_fn(field, o, d[c : c + 1], z_off)
     tc, _ = _newton(Fc, a[c : c + 1].copy(), step_tol=1e-5)
     if not (np.isfinite(tc[0]) and a[c] <= tc[0] <= b[c]):
         return a.copy()
     p = o + tc[0] * d[c]
-    gx, gy = kind.gradient(params, np.array([p[0]]), np.array([p[1]]))
+    gx, gy = field.gradient(np.array([p[0]]), np.array([p[1]]))
     n = np.array([-float(np.asarray(gx).ravel()[0]), -float(np.asarray(gy).ravel()[0]), 1.0])
     den = d @ n
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -24,8 +24,7 @@ from inspect_env.core.config import replace
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import PerceptionConfig, default_roi
-from inspect_env.scene.surfaces import Surface
-from inspect_env.sensing.analytic_ray import AnalyticScene
+from inspect_env.sensing.analytic_ray import AnalyticScene, HeightField
 
 RAYCAST_METHODS = ("mujoco", "analytic")
 
@@ -82,10 +81,11 @@ class PixelRaycaster:
         self._group[0] = 1
         self._max_range = max_range_m
 
-    def set_surface(self, surface: Surface | None) -> None:
-        """The episode's surface (the analytic method reads a height-field kind's height)."""
+    def set_height_field(self, field: HeightField | None) -> None:
+        """The episode's height function, if its surface is a height field (read by the
+        analytic method)."""
         if self._analytic is not None:
-            self._analytic.set_surface(surface)
+            self._analytic.set_height_field(field)
 
     def capture(self, data: mujoco.MjData, site_camera: int) -> NDArray[np.float32]:
         """Depth crop ``(h, w)`` [m] seen from the optical-frame site ``site_camera``."""

@@ -122,12 +122,12 @@ class SimD405:
         self.noise, self._rng = noise, rng
         self.episode_error = sample_episode_error(noise, rng)
 
-    def set_surface(self, surface: Any) -> None:
-        """The episode's :class:`~inspect_env.scene.surfaces.Surface` (read by the analytic ray
-        cast on height fields; the other sources need nothing of the scene)."""
+    def set_height_field(self, field: Any) -> None:
+        """The episode's height function (``scene.surfaces.height_field``; None unless the
+        surface is a height field), read by the analytic ray cast."""
         for caster in (self._raycaster, self._obs_caster):
             if caster is not None:
-                caster.set_surface(surface)
+                caster.set_height_field(field)
 
     def capture(
         self,

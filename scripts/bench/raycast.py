@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from inspect_env.envs.env import InspectSurfaceEnv
-from inspect_env.scene.surfaces import SURFACE_KINDS
+from inspect_env.scene.surfaces import SURFACE_KINDS, height_field
 from inspect_env.sensing.raycast import RoiRaycaster
 
 
@@ -35,7 +35,7 @@ def main() -> None:
         t_mj, t_an, worst = [], [], 0.0
         for seed in range(args.seeds):
             env.reset(seed=seed)
-            analytic.set_surface(env.episode.surface)
+            analytic.set_height_field(height_field(env.episode.surface))
             for _ in range(args.repeat):
                 t0 = time.perf_counter()
                 z_mj = rc.capture(env.data, site)
