@@ -167,3 +167,20 @@ def test_full_field_of_view_agrees_with_mj_multiray(kind):
         else:
             assert dz.max() < HFIELD_TOL_M
     env.close()
+
+
+def test_eval_raycast_flag_reaches_the_env():
+    """``inspect-env eval --raycast analytic`` gives the episode jobs the env option; the
+    default leaves the jobs as they were."""
+    from inspect_env.evaluation import parallel
+    from inspect_env.evaluation.harness import build_parser
+
+    args = build_parser().parse_args(["--raycast", "analytic"])
+    assert parallel._raycast_override(args) == (("raycast_method", "analytic"),)
+    assert parallel._raycast_override(build_parser().parse_args([])) == ()
+    job = parallel.EpisodeJob(
+        "paper-15", "admittance", "d405", False, env=(("raycast_method", "analytic"),)
+    )
+    env = parallel.make_env(job)
+    assert env.cfg.raycast_method == "analytic"
+    env.close()
