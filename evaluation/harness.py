@@ -58,6 +58,7 @@ from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
@@ -220,6 +221,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="depth + estimator (default) or the fast stand-in of "
         "inspect_env.sensing.surrogate (image-free only)",
     )
+    p.add_argument(
+        "--raycast",
+        choices=RAYCAST_METHODS,
+        default="mujoco",
+        help="the image-free ROI ray cast: mj_multiRay (default) or the analytic one "
+        "(inspect_env.sensing.analytic_ray; faster on height fields, figures change slightly)",
+    )
     add_scale_out_arguments(p)
     return p
 
@@ -300,6 +308,12 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
     return scenarios, policies, R.prepare_out_dir(out)
 
 
+def raycast_override(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
+    """The env override of ``--raycast``: none for the default, so default jobs stay as they
+    were (and so do their results)."""
+    return () if args.raycast == "mujoco" else (("raycast_method", args.raycast),)
+
+
 def run_policy(
     policy: Any,
     scenarios: list[Scenario],
@@ -329,6 +343,7 @@ def run_policy(
         duration_s=args.duration,
         estimator=args.estimator,
         perception_model=args.perception,
+        env=raycast_override(args),
         reference=policy.spec == "admittance",
     )
     jobs = [(job(sc.name), args.episodes or sc.default_episodes) for sc in scenarios]

@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 import inspect_env  # noqa: F401  (registers the ids)
-from inspect_env.envs.calibration_file import load_calibration, write_block
 from inspect_env.core.errors import ConfigError
+from inspect_env.envs.calibration_file import load_calibration, write_block
 
 SERVO = {"latency_s": 0.035, "gain": 0.93, "time_constant_s": 0.025, "latency_std_s": 0.001}
 DEPTH = {"terms": {"subpixel_px": 0.1, "random_hole_fraction": 0.01}, "report": []}

@@ -15,6 +15,7 @@ from inspect_env.perception.estimator import PerceptionConfig
 from inspect_env.scene.operators import OperatorConfig
 from inspect_env.scene.surfaces import SURFACE_KINDS, SURFACE_REGISTRY
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 PRESETS = ("paper", "randomised")
 __all__ = ["CTRL_RATES_HZ", "EnvConfig", "RewardWeights", "make_config", "paper_overrides"]
@@ -104,6 +105,14 @@ class EnvConfig:
     terminate_on_lost_view: bool = True
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
+    # --- speed options (issue 24; checked in _check_speed_options) -----------------------------
+    # the ROI ray cast of the image-free pipeline: "mujoco" (mj_multiRay) or "analytic"
+    # (inspect_env.sensing.analytic_ray: closed forms, Newton on the smooth height field)
+    raycast_method: str = "mujoco"
+    # the image env's depth observation: "render" (the rendered full frame, decimated) or
+    # "raycast" (only the observation's pixels ray-cast, and perception on the ray-cast ROI
+    # as in the image-free env: no render at all)
+    depth_obs_source: str = "render"
 
     # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
@@ -113,6 +122,7 @@ class EnvConfig:
 
     def __post_init__(self) -> None:
         _check_calibration(self.calibration)
+        _check_speed_options(self)
         require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
         for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
             _require_range(name, getattr(self, name))
@@ -186,7 +196,7 @@ class EnvConfig:
             raise ConfigError(
                 "perception_model 'surrogate' makes no depth image: use include_depth=False"
             )
-        if self.include_depth and self.depth_source == "raycast":
+        if self.include_depth and self.depth_source == "raycast" and not self._obs_raycast:
             raise ConfigError(
                 "include_depth needs the full frame: use depth_source 'render' or 'auto'"
             )
@@ -206,9 +216,13 @@ class EnvConfig:
         return 1.0 / self.ctrl_hz
 
     @property
+    def _obs_raycast(self) -> bool:
+        return self.include_depth and self.depth_obs_source == "raycast"
+
+    @property
     def uses_raycast(self) -> bool:
         return self.depth_source == "raycast" or (
-            self.depth_source == "auto" and not self.include_depth
+            self.depth_source == "auto" and (not self.include_depth or self._obs_raycast)
         )
 
     @property
@@ -228,6 +242,20 @@ def _check_calibration(path: Any) -> None:
     from inspect_env.envs.calibration_file import load_calibration
 
     load_calibration(path)
+def _check_speed_options(cfg: EnvConfig) -> None:
+    """The speed options' checks (one block, kept apart from the rest)."""
+    require(
+        cfg.raycast_method in RAYCAST_METHODS,
+        f"raycast_method must be one of {RAYCAST_METHODS}, got {cfg.raycast_method!r}",
+    )
+    require(
+        cfg.depth_obs_source in ("render", "raycast"),
+        f"depth_obs_source must be 'render' or 'raycast', got {cfg.depth_obs_source!r}",
+    )
+    if cfg.depth_obs_source == "raycast" and cfg.depth_source == "render":
+        raise ConfigError(
+            "depth_obs_source 'raycast' renders nothing: use depth_source 'auto' or 'raycast'"
+        )
 
 
 def paper_overrides() -> dict[str, Any]:

@@ -10,8 +10,8 @@ What a step does once for the whole batch instead of once per env: the action ch
 (one numpy pass over ``(N, 6)``), the physics of all N arms (one C call,
 ``inspect_env.robot.sim.ArmBatch``, when the servo's C loop is built), the observation batch
 (written into preallocated ``(N, ...)`` arrays), the truncation count. Per env, through the
-single env's hooks (``_command``, ``_after_physics``): the speedL command, perception, truth,
-reward and termination, so the results are those of N single envs bit for bit.
+single env's public step parts (``command``, ``finish_step``): the speedL command, perception,
+truth, reward and termination, so the results are those of N single envs bit for bit.
 
 Semantics are those of ``gymnasium.vector.SyncVectorEnv`` over ``gymnasium.make(id)`` with the
 same seeds (``reset(seed=s)`` seeds env i with ``s + i``): ``max_episode_steps`` truncation as
@@ -49,8 +49,54 @@ class BatchActionError(ActionError):
         lines = "; ".join(f"env {i}: {why}" for i, why in sorted(self.failures.items()))
         super().__init__(f"bad action for env(s) {sorted(self.failures)}: {lines}")
 
+    def __reduce__(self):  # pickled by the process-spread env's workers
+        return (type(self), (self.failures,))
 
-class InspectSurfaceVectorEnv(VectorEnv):
+
+class BatchedEnv(VectorEnv):
+    """What the in-process and the process-spread batched envs share: ``step`` from
+    ``step_envs``, the observation batch ``self._obs``, the batch's shape check."""
+
+    num_envs: int
+    _obs: dict[str, NDArray]
+
+    def step(self, actions):
+        rewards, terminated, truncated, per_env = self.step_envs(actions)
+        infos = batch_infos(list(enumerate(per_env)), self.num_envs)
+        return self._copy_obs(), rewards, terminated, truncated, infos
+
+    def step_envs(
+        self, actions: Any
+    ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], list[dict[str, Any]]]:
+        raise NotImplementedError
+
+    def _check_shape(self, actions: Any) -> NDArray:
+        arr = np.asarray(actions)
+        if arr.shape != (self.num_envs, 6):
+            raise ActionError(
+                f"actions must have shape ({self.num_envs}, 6) (one camera twist per env), "
+                f"got {arr.shape}"
+            )
+        return arr
+
+    def _reset_args(
+        self, seed: int | list[int | None] | None, options: dict[str, Any] | None
+    ) -> tuple[list[int | None], dict[str, Any], NDArray[np.bool_]]:
+        """A reset's per-env seeds, its options without ``reset_mask``, and the mask."""
+        options = dict(options or {})
+        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
+        return _seeds(seed, self.num_envs), options, mask
+
+    @property
+    def observations(self) -> dict[str, NDArray]:
+        """The current batch of observations (views; copy before keeping)."""
+        return self._obs
+
+    def _copy_obs(self) -> dict[str, NDArray]:
+        return {key: value.copy() for key, value in self._obs.items()}
+
+
+class InspectSurfaceVectorEnv(BatchedEnv):
     """N :class:`InspectSurfaceEnv` stepped per call; see the module docstring."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -62,13 +108,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         **env_kwargs: Any,
     ) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-        mode = AutoresetMode(autoreset_mode)
-        if mode not in AUTORESET_MODES:
-            raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}")
-        if env_kwargs.get("render_mode") is not None:
-            raise ValueError("the batched env does not render; use gymnasium.make for that")
+        mode = check_batch_args(num_envs, autoreset_mode, env_kwargs)
         env_kwargs.pop("render_mode", None)
         episode_s = env_kwargs.pop("episode_s", EPISODE_S)
         self.envs = [InspectSurfaceEnv(**env_kwargs) for _ in range(num_envs)]
@@ -100,9 +140,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
     def reset(
         self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray], dict[str, Any]]:
-        seeds = _seeds(seed, self.num_envs)
-        options = dict(options or {})
-        mask = _reset_mask(options.pop("reset_mask", None), self.num_envs)
+        seeds, options, mask = self._reset_args(seed, options)
         self.last_reset_infos: dict[int, dict[str, Any]] = {}
         for i in np.flatnonzero(mask).tolist():
             obs, info = self.envs[i].reset(seed=seeds[i], options=options or None)
@@ -114,11 +152,6 @@ class InspectSurfaceVectorEnv(VectorEnv):
         return self._copy_obs(), infos
 
     # --- step --------------------------------------------------------------------------------
-    def step(self, actions):
-        rewards, terminated, truncated, per_env = self.step_envs(actions)
-        infos = batch_infos(list(enumerate(per_env)), self.num_envs)
-        return self._copy_obs(), rewards, terminated, truncated, infos
-
     def step_envs(
         self, actions: Any
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], list[dict[str, Any]]]:
@@ -127,12 +160,12 @@ class InspectSurfaceVectorEnv(VectorEnv):
         autoreset, an env whose episode ended last step is reset instead (its info is the
         reset's)."""
         stepping = ~self._autoreset
-        a = self._check_actions(actions, stepping)
+        a = self._check_actions(actions)
         n_steps = np.zeros(self.num_envs, dtype=np.int32)
         for i in np.flatnonzero(stepping).tolist():
             env = self.envs[i]
-            env._command(a[i])
-            n_steps[i] = env._substeps()
+            env.command(a[i])
+            n_steps[i] = env.physics_substeps()
         self._arms.step(n_steps, stepping)
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
@@ -140,7 +173,7 @@ class InspectSurfaceVectorEnv(VectorEnv):
         infos: list[dict[str, Any]] = []
         for i, env in enumerate(self.envs):
             if stepping[i]:
-                obs, rewards[i], terminated[i], _, info = env._after_physics(a[i])
+                obs, rewards[i], terminated[i], _, info = env.finish_step(a[i])
                 self._elapsed[i] += 1
                 limit = self.max_episode_steps
                 truncated[i] = limit is not None and self._elapsed[i] >= limit
@@ -153,47 +186,65 @@ class InspectSurfaceVectorEnv(VectorEnv):
             self._autoreset = terminated | truncated
         return rewards, terminated, truncated, infos
 
-    def _check_actions(self, actions: Any, stepping: NDArray[np.bool_]) -> NDArray[np.float32]:
+    def _check_actions(self, actions: Any) -> NDArray[np.float32]:
         """The clipped float32 ``(N, 6)`` batch, or :class:`BatchActionError` before anything
         runs. Rows of envs about to be reset are ignored (as ``SyncVectorEnv`` does)."""
-        arr = np.asarray(actions)
-        if arr.shape != (self.num_envs, 6):
-            raise ActionError(
-                f"actions must have shape ({self.num_envs}, 6) (one camera twist per env), "
-                f"got {arr.shape}"
-            )
-        if arr.dtype.kind not in "fiu":
-            bad = np.flatnonzero(stepping).tolist()
-            raise BatchActionError({i: f"action must be numeric, got {arr.dtype}" for i in bad})
-        finite = np.isfinite(arr).all(axis=1)
-        bad_rows = np.flatnonzero(stepping & ~finite).tolist()
-        if bad_rows:
-            failures: dict[int, str] = {}
-            for i in bad_rows:
-                try:
-                    self.envs[i]._check_action(arr[i])  # halts the arm, as the single env does
-                except ActionError as exc:
-                    failures[i] = str(exc)
+        arr = self._check_shape(actions)
+        failures = self.action_failures(arr)
+        if failures:
             raise BatchActionError(failures)
         # Same values as the single env's np.clip(row, -1, 1).astype(float32), row by row.
         return np.clip(arr, -1.0, 1.0).astype(np.float32)
 
-    # --- observations ------------------------------------------------------------------------
-    @property
-    def observations(self) -> dict[str, NDArray]:
-        """The current batch of observations (views; copy before keeping)."""
-        return self._obs
+    def action_failures(self, actions: Any) -> dict[int, str]:
+        """The envs (about to step, not to be reset) whose row of the ``(N, 6)`` batch is
+        refused, with why; each such env's arm is halted, as the single env's check does."""
+        arr = np.asarray(actions)
+        stepping = ~self._autoreset
+        if arr.dtype.kind not in "fiu":
+            bad = np.flatnonzero(stepping).tolist()
+            return {i: f"action must be numeric, got {arr.dtype}" for i in bad}
+        finite = np.isfinite(arr).all(axis=1)
+        failures: dict[int, str] = {}
+        for i in np.flatnonzero(stepping & ~finite).tolist():
+            try:
+                self.envs[i].check_action(arr[i])  # halts the arm, as the single env does
+            except ActionError as exc:
+                failures[i] = str(exc)
+        return failures
 
+    # --- observations ------------------------------------------------------------------------
     def _put_obs(self, i: int, obs: dict[str, NDArray]) -> None:
         for key, value in obs.items():
             self._obs[key][i] = value
 
-    def _copy_obs(self) -> dict[str, NDArray]:
-        return {key: value.copy() for key, value in self._obs.items()}
+    # --- per-env attributes and methods (the same calls as the process-spread env's) ---------
+    def env_attr(self, name: str, indices: list[int]) -> list[Any]:
+        """``getattr(env_i, name)`` for each index."""
+        return [getattr(self.envs[i], name) for i in indices]
+
+    def env_call(self, name: str, indices: list[int], *args: Any, **kwargs: Any) -> list[Any]:
+        """``env_i.name(*args, **kwargs)`` for each index."""
+        return [getattr(self.envs[i], name)(*args, **kwargs) for i in indices]
 
     def close_extras(self, **kwargs: Any) -> None:
         for env in self.envs:
             env.close()
+
+
+def check_batch_args(
+    num_envs: Any, autoreset_mode: AutoresetMode | str, env_kwargs: dict[str, Any]
+) -> AutoresetMode:
+    """The checks of a batched env's arguments (in-process or spread over processes); returns
+    the autoreset mode."""
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    mode = AutoresetMode(autoreset_mode)
+    if mode not in AUTORESET_MODES:
+        raise ValueError(f"autoreset_mode must be one of {[m.value for m in AUTORESET_MODES]}")
+    if env_kwargs.get("render_mode") is not None:
+        raise ValueError("the batched env does not render; use gymnasium.make for that")
+    return mode
 
 
 def batch_infos(items: list[tuple[int, dict[str, Any]]], n: int) -> dict[str, Any]:

@@ -199,7 +199,7 @@ class ConcaveCylinderKind(HeightFieldKind):
 
     def gradient(self, params: dict[str, float], x: float, y: float) -> tuple[float, float]:
         r = params["radius"]
-        xc = float(np.clip(x, -0.98 * r, 0.98 * r))
+        xc = np.clip(x, -0.98 * r, 0.98 * r)  # also on arrays (the analytic ray cast's Newton)
         return xc / np.sqrt(r * r - xc * xc), 0.0
 
 
@@ -332,6 +332,27 @@ def height(surface: Surface, x: F, y: F) -> F:
     if not isinstance(kind, HeightFieldKind):
         raise ConfigError(f"surface kind {surface.kind!r} is not a height field")
     return kind.height(surface.params, x, y)
+
+
+@dataclass(frozen=True)
+class BoundHeightField:
+    """A height-field kind bound to one surface's parameters: ``height(x, y)``,
+    ``gradient(x, y)`` (the analytic ray cast's ``HeightField``)."""
+
+    kind: HeightFieldKind
+    params: dict[str, float]
+
+    def height(self, x: F, y: F) -> F:
+        return self.kind.height(self.params, x, y)
+
+    def gradient(self, x: F, y: F) -> tuple[F, F]:
+        return self.kind.gradient(self.params, x, y)  # type: ignore[arg-type]
+
+
+def height_field(surface: Surface) -> BoundHeightField | None:
+    """The surface's height function, or None for a kind that is not a height field."""
+    kind = surface_kind(surface.kind)
+    return BoundHeightField(kind, surface.params) if isinstance(kind, HeightFieldKind) else None
 
 
 def normal_local(surface: Surface, p_local: F) -> F:
