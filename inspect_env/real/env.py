@@ -24,6 +24,7 @@ fused surface is expressed for the pose read now.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -60,6 +61,7 @@ class RealInspectEnv(gym.Env):
         include_depth: bool = False,
         dry_run: bool = False,
         estimator: str = "raw",
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if estimator not in ("raw", "fused"):
             raise ConfigError(f"estimator must be 'raw' or 'fused', got {estimator!r}")
@@ -69,6 +71,7 @@ class RealInspectEnv(gym.Env):
         self.operator = operator or ProgrammaticOperator()
         self.supervisor = supervisor or Supervisor()
         self.dry_run = dry_run
+        self.clock = clock  # monotonic [s]; a replay (evaluation/replay.py) gives recorded time
         self.obs_cfg = ObservationConfig(include_depth=include_depth)
         self.observation_space = observation_space(self.obs_cfg)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
@@ -92,7 +95,7 @@ class RealInspectEnv(gym.Env):
         """Wait for the next frame (``FrameTimeout`` after ``timeout_s``), read the arm."""
         self._frame = self.camera.frame(timeout_s)
         self._reading = self.arm.read()
-        read_at = self.read_s = time.monotonic()
+        read_at = self.read_s = self.clock()
         self._operator_cmd = self.operator.command()
         self._estimate = self._frame.estimate
         if self._fusion is not None:
@@ -139,7 +142,7 @@ class RealInspectEnv(gym.Env):
         f, est = self._frame, self._estimate
         valid = bool(est is not None and est.valid)
         return CycleInputs(
-            t_s=time.monotonic(),
+            t_s=self.clock(),
             dt_s=self.ctrl_dt_s,
             tcp_pose_base=reading.tcp_pose_base,
             operator_cmd_cam=self._operator_cmd,
@@ -147,7 +150,7 @@ class RealInspectEnv(gym.Env):
             standoff_m=float(est.point[2]) if valid and est is not None else float("nan"),
             policy_s=policy_s,
             policy_late=policy_late,
-            frame_age_s=time.monotonic() - (f.stamp_s if f is not None else 0.0),
+            frame_age_s=self.clock() - (f.stamp_s if f is not None else 0.0),
             link_ok=reading.link_ok,
             safety_normal=reading.safety_normal,
             program_running=reading.program_running,
