@@ -20,6 +20,7 @@ Commands:
   dataset   write a policy's rollouts as a Minari dataset (offline RL, imitation)
   train-bc  clone a policy from a Minari dataset (behaviour cloning)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
+  replay    run a policy offline on a bridge recording: its commands against those sent
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
   calibrate fit the sim's servo or depth error model to a recorded run (calib.yml)
   bench     benchmarks: controller, perception, env
@@ -131,6 +132,12 @@ def _bridge(argv: list[str]) -> int:
     return int(bridge_main(argv) or 0)
 
 
+def _replay(argv: list[str]) -> int:
+    from inspect_env.evaluation.replay import main as run
+
+    return run(argv)
+
+
 def _calibrate(argv: list[str]) -> int:
     from inspect_env.cli.calibrate import main as run
 
@@ -152,6 +159,7 @@ COMMANDS = {
     "dataset": _dataset,
     "train-bc": _train_bc,
     "bridge": _bridge,
+    "replay": _replay,
     "twin": _twin,
     "calibrate": _calibrate,
     "bench": _bench,
