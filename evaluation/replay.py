@@ -4,10 +4,10 @@ A new estimator or policy is tried on real frames before it moves the arm. The r
 (``bridge --record DIR``, format in ``inspect_env.real.recording``) is served cycle by cycle to
 the bridge's own ``RealInspectEnv`` through a replay arm and camera: each cycle's raw uint16
 frame goes through the camera's perception path (``estimate_normal_from_realsense`` with the
-recorded depth scale and intrinsics), the recorded RTDE state and operator command through
-the env's observation path (``build_observation``, and the base-frame fusion with
-``--estimator fused``), on the recorded clock; the policy (``resolve_policy``, reset once, cycles
-in order) answers, and the env supervises its answer in dry-run mode (nothing is sent).
+recorded depth scale, intrinsics and perception settings), the recorded RTDE state and operator
+command through the env's observation path (``build_observation``, and the base-frame fusion
+with ``--estimator fused``), on the recorded clock; the policy (``resolve_policy``, reset once,
+cycles in order) answers, and the env supervises its answer in dry-run mode (nothing is sent).
 
 Cycles the bridge held on an old frame (no new frame: the same capture stamp again) are not
 replayed; cycles where the recorded policy answered late (the bridge then commanded zero) are
@@ -52,7 +52,7 @@ from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
 F = NDArray[np.float64]
 AXES = ("vx", "vy", "vz", "wx", "wy", "wz")
-CAMERA_MODELS = ("D405",)  # the camera whose perception path the replay runs
+CAMERA_MODELS = ("D405", "D405 (twin)")  # cameras whose perception path the replay runs
 _INTRINSICS = ("fx", "fy", "cx", "cy", "width", "height")
 
 
@@ -162,6 +162,14 @@ def supervisor_config(limits: dict[str, Any] | None) -> SupervisorConfig:
     return SupervisorConfig(**{k: _tuples(v) for k, v in (limits or {}).items() if k in names})
 
 
+def perception_config(meta_camera: dict[str, Any]) -> PerceptionConfig:
+    """The settings the recorded frames' estimates were made with (``meta.json``); the
+    defaults (those of ``RealSenseCamera``) for a recording that does not name them."""
+    names = {f.name for f in fields(PerceptionConfig)}
+    given = meta_camera.get("perception") or {}
+    return PerceptionConfig(**{k: _tuples(v) for k, v in given.items() if k in names})
+
+
 def check_recording(rec: Recording) -> None:
     """``ReplayError`` for a recording from another camera, or whose cycles carry other
     intrinsics than its ``meta.json`` (the frames would be unprojected wrongly)."""
@@ -213,7 +221,7 @@ def replay(
     """Run ``policy`` on ``rec`` through the bridge's env path (module docstring)."""
     check_recording(rec)
     fps = int(rec.meta.get("fps") or 30)
-    cam = ReplayCamera(rec.meta["camera"], fps, PerceptionConfig())
+    cam = ReplayCamera(rec.meta["camera"], fps, perception_config(rec.meta["camera"]))
     arm = ReplayArm(str(rec.meta.get("arm", {}).get("model", "UR e-Series")))
     operator = ProgrammaticOperator()
     sup = Supervisor(supervisor_config(rec.meta.get("limits")))

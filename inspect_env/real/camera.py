@@ -61,6 +61,11 @@ class CameraBackend(ABC):
     depth_scale: float = D405_DEPTH_UNIT_M
     model: str = "D405"
 
+    def perception_config(self) -> PerceptionConfig | None:
+        """The settings its frames' estimates are made with (what recordings keep, what
+        ``inspect-env replay`` estimates with); None where unknown."""
+        return None
+
     @abstractmethod
     def start(self) -> CameraBackend:
         """Open the device; ``BridgeError`` with a fix if it cannot."""
@@ -98,6 +103,9 @@ class RealSenseCamera(CameraBackend):
         self.perception = perception or PerceptionConfig()
         self.fps = self.config.fps
         self._pipe: Any = None
+
+    def perception_config(self) -> PerceptionConfig:
+        return self.perception
 
     def start(self) -> RealSenseCamera:
         import pyrealsense2 as rs

@@ -5,6 +5,7 @@ The format, the writer and the reader are in ``inspect_env.real.recording``.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -66,6 +67,8 @@ class BridgeRecorder:
         }  # fmt: skip
         self.depth_scale = float(cam.depth_scale)
         camera = {"model": cam.model, **self.intrinsics, "depth_scale": self.depth_scale}
+        if (perception := cam.perception_config()) is not None:
+            camera["perception"] = dataclasses.asdict(perception)
         full = {"camera": camera, "arm": {"model": env.arm.model}, "fps": cam.fps, **meta}
         self.writer = RecordingWriter(directory, full)
         self.sampler = StateSampler(env.arm) if env.arm.sample() is not None else None

@@ -4,7 +4,8 @@ A recording is a directory:
 
 - ``meta.json`` (written once, before the first cycle, atomically: temporary file + rename):
   ``format`` (``"inspect-env-recording"``), ``version`` (1), ``camera`` (``model``, ``width``,
-  ``height``, ``fx``, ``fy``, ``cx``, ``cy`` [px], ``depth_scale`` [m per depth unit]), ``arm``
+  ``height``, ``fx``, ``fy``, ``cx``, ``cy`` [px], ``depth_scale`` [m per depth unit],
+  ``perception``: the ``PerceptionConfig`` the frames' estimates were made with), ``arm``
   (``model``), ``fps``, ``accel`` (the speedL acceleration [m/s^2]), ``limits`` (the
   supervisor's), ``policy``, ``scene`` (twin camera: scenario and seed), ``started_utc``.
 - ``cycles.rec``: one record per control cycle, appended as the run goes (a streaming format:

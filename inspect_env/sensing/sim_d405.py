@@ -163,11 +163,16 @@ class SimD405:
             )
         return Frame(estimate, kept, T_base_tcp, t_s)
 
+    @property
+    def estimate_config(self) -> PerceptionConfig:
+        """The estimator's settings for the depth images this sensor delivers (for the ROI
+        crop of ``raycast``, configured for the crop)."""
+        return self._raycaster.perception_config if self._raycaster is not None else self.perception
+
     def estimate(self, depth_m: NDArray[np.float32]) -> NormalEstimate:
         """The perception estimate of a depth image this sensor delivers (the ROI crop for
         ``raycast``, with the estimator configured for it)."""
-        cfg = self._raycaster.perception_config if self._raycaster is not None else self.perception
-        return estimate_normal(depth_m, self.depth_intrinsics, cfg)
+        return estimate_normal(depth_m, self.depth_intrinsics, self.estimate_config)
 
     def render_depth(self, data: mujoco.MjData) -> NDArray[np.float32]:
         """The noise-free full-frame depth (H, W) [m] at ``data``'s state (lazy EGL context)."""

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.core.errors import BridgeError
+from inspect_env.perception.estimator import PerceptionConfig
 from inspect_env.real.camera import CameraBackend, DepthFrame, FrameTimeout
 from inspect_env.robot.model import set_joint_positions
 from inspect_env.scene.truth import AxisTruth, axis_truth
@@ -69,6 +70,9 @@ class TwinCamera(CameraBackend):
         if fault not in CAMERA_FAULTS:
             raise BridgeError(f"camera fault must be one of {CAMERA_FAULTS}, got {fault!r}")
         self.fault, self.fault_delay_s = fault, float(delay_s)
+
+    def perception_config(self) -> PerceptionConfig:
+        return self.sensor.estimate_config
 
     def start(self) -> TwinCamera:
         self._next_s = time.monotonic()
