@@ -47,6 +47,7 @@ from inspect_env.real.arm import ArmBackend, ArmReading
 from inspect_env.real.camera import CameraBackend, DepthFrame
 from inspect_env.real.env import RealInspectEnv
 from inspect_env.real.operator_input import ProgrammaticOperator
+from inspect_env.real.options import add_estimator_option
 from inspect_env.real.recording import Cycle, Recording, RecordingError, read_recording
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
@@ -400,12 +401,7 @@ def _parser() -> argparse.ArgumentParser:
         required=True,
         help="admittance | admittance-rangecal | admittance-curvature | PATH.zip | module:attr",
     )
-    p.add_argument(
-        "--estimator",
-        choices=["raw", "fused"],
-        default="raw",
-        help="per-frame normal estimates (default) or the base-frame fused estimate",
-    )
+    add_estimator_option(p)
     p.add_argument("--out", default=None, help="output folder (default results/replay-<time>/)")
     return p
 

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.task import TASK
+from inspect_env.real.options import add_estimator_option
 from inspect_env.real.outcome import EXIT_REFUSED, BridgeResult
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
@@ -164,12 +165,7 @@ def _bridge_parser() -> argparse.ArgumentParser:
         help="a simulated scanning operator (the scan scenarios' raster) at MPS [m/s], "
         "drawn from --seed; instead of --keyboard",
     )
-    p.add_argument(
-        "--estimator",
-        choices=["raw", "fused"],
-        default="raw",
-        help="per-frame normal estimates (default) or the base-frame fused estimate",
-    )
+    add_estimator_option(p)
     p.add_argument(
         "--servo",
         choices=["rtde", "moveit"],

@@ -40,6 +40,7 @@ from inspect_env.perception.fusion import NormalFusion
 from inspect_env.real.arm import ArmBackend, ArmReading
 from inspect_env.real.camera import CameraBackend, DepthFrame
 from inspect_env.real.operator_input import OperatorInput, ProgrammaticOperator
+from inspect_env.real.options import ESTIMATORS
 from inspect_env.real.supervisor import CycleInputs, Decision, Supervisor, twist_cam_to_base
 
 
@@ -63,8 +64,8 @@ class RealInspectEnv(gym.Env):
         estimator: str = "raw",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        if estimator not in ("raw", "fused"):
-            raise ConfigError(f"estimator must be 'raw' or 'fused', got {estimator!r}")
+        if estimator not in ESTIMATORS:
+            raise ConfigError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
         self.arm, self.camera = arm, camera
         self._fusion = NormalFusion() if estimator == "fused" else None
         self._estimate: NormalEstimate | None = None
