@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import PerceptionConfig, estimate_normal_from_realsense
@@ -388,9 +389,10 @@ def table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _parser() -> argparse.ArgumentParser:
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="inspect-env replay",
+        formatter_class=HelpFormatter,
         description="Run a policy's perception and controller offline on a recording made by "
         "`inspect-env bridge ... --record DIR`; report what it would have commanded against "
         "what was sent (replay.csv, summary.json, replay.png; docs/deploy.md, Replay).",
@@ -407,7 +409,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     from inspect_env.training.policies import resolve_policy
 
     try:

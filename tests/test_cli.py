@@ -15,7 +15,7 @@ import pytest
 from inspect_env.cli import main as cli
 from inspect_env.cli import real
 from inspect_env.core.cli_help import HelpFormatter
-from inspect_env.evaluation import compare, harness
+from inspect_env.evaluation import compare, harness, replay
 from inspect_env.training import train, train_zoo
 
 PARSERS = {
@@ -25,6 +25,7 @@ PARSERS = {
     "train --first-round": train.build_parser,
     "bridge": real._bridge_parser,
     "twin": real._twin_parser,
+    "replay": replay.build_parser,
 }  # teleop's options are reworked under issue 20
 
 
@@ -37,7 +38,7 @@ def test_top_level_help_lists_every_command_in_plain_text(capsys) -> None:
     assert cli(["--help"]) == 0
     text = capsys.readouterr().out
     assert "``" not in text and "--version" in text
-    for name in ("eval", "compare", "teleop", "train", "bridge", "twin", "bench"):
+    for name in ("eval", "compare", "teleop", "train", "bridge", "twin", "replay", "bench"):
         assert f"\n  {name} " in text
     assert cli([]) == 2 and "usage: inspect-env" in capsys.readouterr().err
 
