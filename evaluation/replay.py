@@ -31,7 +31,6 @@ import argparse
 import csv
 import json
 import sys
-import warnings
 from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path
@@ -45,6 +44,7 @@ from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import PerceptionConfig, estimate_normal_from_realsense
 from inspect_env.real.arm import ArmBackend, ArmReading
+from inspect_env.real.bridge import check_action
 from inspect_env.real.camera import CameraBackend, DepthFrame
 from inspect_env.real.env import RealInspectEnv
 from inspect_env.real.operator_input import ProgrammaticOperator
@@ -259,6 +259,8 @@ def replay(
         for k, d in diffs.items():
             obs_diff[k] = max(obs_diff.get(k, 0.0), d)
         action = policy.act(obs)
+        if not rows:
+            check_action(action)  # a policy for another env: refused, as the bridge does
         sent_rec = r["command"].get("sent") or {}
         now[0] = float(sent_rec.get("t_s", now[0]))
         out = env.apply(action)
@@ -412,24 +414,24 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from inspect_env.training.policies import resolve_policy
 
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out or f"results/replay-{stamp}")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        print(
+            f"inspect-env replay: {out} is not an empty folder: choose a new --out", file=sys.stderr
+        )
+        return 2
     try:
         rec = read_recording(args.recording)
         check_recording(rec)
         resolved = resolve_policy(args.policy)
         policy = resolved.make(None, 1.0 / int(rec.meta.get("fps") or 30))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            result = replay(rec, policy, args.estimator, resolved.needs_image)
+        result = replay(rec, policy, args.estimator, resolved.needs_image)
     except InspectEnvError as exc:
         print(f"inspect-env replay: {exc}", file=sys.stderr)
         return 2
     if not result.rows:
         print(f"inspect-env replay: {rec.path}: no cycle with a new frame", file=sys.stderr)
-        return 2
-    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
-    out = Path(args.out or f"results/replay-{stamp}")
-    if out.exists() and any(out.iterdir()):
-        print(f"inspect-env replay: {out} is not empty: choose a new --out", file=sys.stderr)
         return 2
     prov = {"spec": resolved.spec, "description": resolved.description}
     summary = summarize(result, {**prov, "details": resolved.details}, args.estimator)
@@ -438,9 +440,10 @@ def main(argv: list[str] | None = None) -> int:
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     plot(out / "replay.png", result.rows, f"{args.policy} on {rec.path.name}")
     if not rec.complete:
+        why = f"{rec.cut_bytes} bytes of a cycle cut short" if rec.cut_bytes else "no end.json"
         print(
-            f"inspect-env replay: {rec.path} was cut short: replayed its {len(rec)} complete "
-            "cycles",
+            f"inspect-env replay: {rec.path} was cut short ({why}): replayed its {len(rec)} "
+            "complete cycles",
             file=sys.stderr,
         )
     print(table(summary))

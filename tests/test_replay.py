@@ -91,6 +91,16 @@ class PlaneCamera(CameraBackend):
         pass
 
 
+class ThreeNumbers:
+    """A policy for another env: three numbers, not a (6,) twist."""
+
+    def reset(self) -> None:
+        pass
+
+    def act(self, obs) -> np.ndarray:
+        return np.zeros(3, np.float32)
+
+
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """The admittance policy through the bridge, recorded, once per estimator."""
@@ -171,7 +181,9 @@ def test_a_cut_recording_replays_to_its_last_complete_cycle(
     stream.write_bytes(stream.read_bytes()[: ends[9] + 30])
     out = tmp_path / "out"
     assert cli_main(["replay", str(d), "--policy", "admittance", "--out", str(out)]) == 0
-    assert "cut short: replayed its 10 complete cycles" in capsys.readouterr().err
+    assert "cut short (30 bytes of a cycle cut short): replayed its 10 complete cycles" in (
+        capsys.readouterr().err
+    )
     assert json.loads((out / "summary.json").read_text())["cycles"] == 10
 
 
@@ -193,6 +205,13 @@ def test_bad_input_is_refused_in_one_line_with_nothing_written(
                                          capsys, out)  # fmt: skip
     good = str(recordings["raw"])
     assert "policy 'nope'" in _refused(["replay", good, "--policy", "nope"], capsys, out)
+    full = tmp_path / "full"
+    full.mkdir()
+    (full / "x").write_text("")
+    assert cli_main(["replay", good, "--policy", "admittance", "--out", str(full)]) == 2
+    assert "not an empty folder" in capsys.readouterr().err and len(list(full.iterdir())) == 1
+    wrong = "test_replay:ThreeNumbers"
+    assert "action space" in _refused(["replay", good, "--policy", wrong], capsys, out)
     d = tmp_path / "other"
     shutil.copytree(recordings["raw"], d)
     meta = json.loads((d / "meta.json").read_text())
