@@ -236,3 +236,36 @@ def test_the_estimator_chosen_on_the_command_line_is_the_one_replayed(
     result = replay(rec, AdmittancePolicy(ctrl_dt_s=1.0 / FPS), "raw")
     assert result.obs_diff["normal_cam"] > 0.01
     assert result.obs_diff["tcp_pose_base"] < 1e-5
+
+
+@pytest.mark.twin
+@pytest.mark.timeout(90)
+def test_a_twin_recording_replays_to_its_recorded_observations_and_commands(
+    tmp_path: Path,
+) -> None:
+    """The strongest check: the bridge on the twin (a scanning operator, the fused estimate)
+    recorded, then the same policy and estimator replayed offline."""
+    pytest.importorskip("rtde_control")
+    import functools
+
+    from inspect_env.twin import ControllerConfig, TwinProcess
+    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, TwinSceneConfig, twin_serial
+
+    scene, host, d = TwinSceneConfig("human-30", seed=3), "127.0.0.63", tmp_path / "rec"
+    factory = functools.partial(MujocoTwinBackend, scene)
+    controller = ControllerConfig(serial_number=twin_serial(scene))
+    with TwinProcess(host=host, backend_factory=factory, controller_config=controller):
+        argv = ["bridge", "--robot", host, "--camera", "twin", "--seed", "3", "--duration", "3"]
+        argv += ["--scan-speed", "0.02", "--estimator", "fused", "--in-process"]
+        assert cli_main([*argv, "--record", str(d)]) == 0
+    rec = read_recording(d)
+    assert rec.meta["camera"]["perception"]["stride"] == 1  # the twin's ROI-crop estimator
+    result = replay(rec, AdmittancePolicy(ctrl_dt_s=1.0 / FPS), "fused")
+    rows = [r for r in result.rows if r.compared]
+    assert len(rows) >= 60 and result.held == 0
+    assert max(result.obs_diff.values()) < 1e-5, result.obs_diff
+    recorded = np.array([r.recorded for r in rows])
+    assert np.max(np.abs(recorded[:, :3])) > 0.01  # the operator's scan moves it
+    assert np.max(np.abs(np.array([r.replayed for r in rows]) - recorded)) < TOL
+    sent = np.array([r.sent for r in rows])
+    assert np.max(np.abs(np.array([r.replayed_sent for r in rows]) - sent)) < 1e-3
