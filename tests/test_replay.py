@@ -8,6 +8,8 @@ with one line and nothing written."""
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -255,9 +257,11 @@ def test_a_twin_recording_replays_to_its_recorded_observations_and_commands(
     factory = functools.partial(MujocoTwinBackend, scene)
     controller = ControllerConfig(serial_number=twin_serial(scene))
     with TwinProcess(host=host, backend_factory=factory, controller_config=controller):
-        argv = ["bridge", "--robot", host, "--camera", "twin", "--seed", "3", "--duration", "3"]
-        argv += ["--scan-speed", "0.02", "--estimator", "fused", "--in-process"]
-        assert cli_main([*argv, "--record", str(d)]) == 0
+        # its own process: the bridge takes over SIGINT and SIGTERM of the process it runs in
+        cmd = [sys.executable, "-m", "inspect_env.cli.real", "bridge", "--robot", host]
+        cmd += ["--camera", "twin", "--seed", "3", "--duration", "3", "--scan-speed", "0.02"]
+        cmd += ["--estimator", "fused", "--in-process", "--record", str(d)]
+        subprocess.run(cmd, check=True, stderr=subprocess.DEVNULL, timeout=60)
     rec = read_recording(d)
     assert rec.meta["camera"]["perception"]["stride"] == 1  # the twin's ROI-crop estimator
     result = replay(rec, AdmittancePolicy(ctrl_dt_s=1.0 / FPS), "fused")
