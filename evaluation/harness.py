@@ -49,10 +49,14 @@ from inspect_env.envs import metrics as M
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
+from inspect_env.evaluation.part_cli import add_part_arguments, check_parts, with_parts
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
+# a part episode's reset info kept in its record: the part (path, sha256, units, scale), its
+# pose in the world and the start draws refused by reason
+PART_INFO_KEYS = ("part", "T_world_part", "start_rejections")
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
 PolicyFactory = Callable[[Scenario, float], Policy]
 
@@ -106,6 +110,7 @@ def episode_record(
             "n_samples": int(trace.t_s.size),
         }
     )
+    rec.update({k: first_info[k] for k in PART_INFO_KEYS if k in first_info})
     if reference and scenario.reference_1dof:
         rec.update(reference_comparison(trace, scenario, ctrl_dt_s))
     return rec
@@ -275,6 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="depth + estimator (default) or the fast stand-in of "
         "inspect_env.sensing.surrogate (image-free only)",
     )
+    add_part_arguments(p)
     add_scale_out_arguments(p)
     return p
 
@@ -332,6 +338,8 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
     (``inspect_env.training.policies.load_model``). Returns the scenarios, the policies by
     folder label, and the output folder."""
     scenarios = [get_scenario(name) for name in dict.fromkeys(args.scenario)]
+    check_parts(args, scenarios)
+    scenarios = with_parts(scenarios, args)
     if args.episodes is not None and args.episodes < 1:
         raise InspectEnvError(f"--episodes must be >= 1, got {args.episodes}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):

@@ -25,6 +25,7 @@ from types import MappingProxyType
 from typing import Any
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.evaluation.part_cli import part_overrides
 from inspect_env.scene.scenarios import Scenario, get_scenario
 
 RETRIES_DEFAULT = 2  # a task is tried 1 + 2 times before it is reported as failed
@@ -345,6 +346,7 @@ def eval_main(
                 args.duration,
                 args.estimator,
                 args.perception,
+                env=part_overrides(args),
                 reference=reference,
             ),
             args.episodes or sc.default_episodes,

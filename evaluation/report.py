@@ -45,6 +45,16 @@ CSV_COLUMNS = (
     "angular_speed_radps",
     "perception_valid",
 )
+# the true camera pose in the world (sim ground truth), after CSV_COLUMNS where recorded
+POSE_COLUMNS = (
+    "p_world_cam_x",
+    "p_world_cam_y",
+    "p_world_cam_z",
+    "q_world_cam_w",
+    "q_world_cam_x",
+    "q_world_cam_y",
+    "q_world_cam_z",
+)
 PAPER_CONVERGENCE_S = 6.0  # paper IV/V: "repeatable convergence of 6 s" from 30 deg
 PAPER_FINAL_ERROR_DEG = 0.4  # paper IV: mean of the last 10 samples, on hardware
 LOWER_BOUND_30_S = math.radians(30.0) / TASK.w_tilt_max_radps  # v_max / d caps the tilt rate
@@ -200,11 +210,13 @@ def load_results(folder: Path) -> dict[str, Any]:
 
 
 def write_episode_csv(path: Path, trace: M.EpisodeTrace) -> None:
-    """One episode's samples in ``CSV_COLUMNS`` (an empty cell for NaN), atomically."""
+    """One episode's samples in ``CSV_COLUMNS`` (an empty cell for NaN), then the true camera
+    pose in ``POSE_COLUMNS`` where the trace has it, atomically."""
     tmp = path.with_name(path.name + ".tmp")
+    pose = trace.pose_world_cam if len(trace.pose_world_cam) == trace.t_s.size else None
     with tmp.open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(CSV_COLUMNS)
+        w.writerow(CSV_COLUMNS + (POSE_COLUMNS if pose is not None else ()))
         cols = (
             trace.t_s,
             trace.error_deg,
@@ -216,8 +228,14 @@ def write_episode_csv(path: Path, trace: M.EpisodeTrace) -> None:
             w.writerow(
                 [f"{c[k]:.6g}" if math.isfinite(c[k]) else "" for c in cols]
                 + [int(trace.perception_valid[k])]
+                + _pose_cells(pose, k)
             )
     tmp.replace(path)
+
+
+def _pose_cells(pose: np.ndarray | None, k: int) -> list[str]:
+    """Row ``k`` of the camera poses (9 digits: the error recomputed from them is exact)."""
+    return [] if pose is None else [f"{x:.9g}" if math.isfinite(x) else "" for x in pose[k]]
 
 
 def load_human_trials() -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from inspect_env.evaluation import harness as ev
-from inspect_env.evaluation.report import CSV_COLUMNS, load_human_trials
+from inspect_env.evaluation.report import CSV_COLUMNS, POSE_COLUMNS, load_human_trials
 
 CONTROLLER_KEYS = {
     "m",
@@ -85,7 +85,7 @@ def test_short_paper_15_run_writes_every_file(tmp_path, capsys):
         assert key in r["summary"]["final_error_deg"]
     with (out / "paper-15" / "episodes" / "0.csv").open() as f:
         rows = list(csv.reader(f))
-    assert tuple(rows[0]) == CSV_COLUMNS and len(rows) == 1 + 90  # 3 s at 30 Hz
+    assert tuple(rows[0]) == CSV_COLUMNS + POSE_COLUMNS and len(rows) == 1 + 90  # 3 s at 30 Hz
     assert float(rows[1][1]) == pytest.approx(15.0, abs=1e-3)
     for png in ("error_torque.png", "velocity.png"):
         assert (out / "paper-15" / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -103,8 +103,19 @@ class EnvConfig:
     terminate_on_lost_view: bool = True
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
+    # --- a part given as a mesh file (issue 23; inspect_env.scene.part, part_start) ----------
+    # Mesh files (STL, OBJ, PLY), one drawn per episode instead of surface_kinds; () for none.
+    part: tuple[str, ...] = ()
+    part_units: str = "m"  # the files' units: m, mm or in
+    part_scale: float = 1.0  # times the units
+    part_normals: str = "auto"  # truth normals: auto (smooth, sharp at creases), smooth, faceted
+    part_yaw_deg: tuple[float, float] = (-180.0, 180.0)  # about the world vertical
+    part_tilt_deg: tuple[float, float] = (0.0, 10.0)  # away from the file's +z up
+    part_jitter_m: float = 0.05  # of the part's centre in x, y
+    part_scan_margin_m: float = 0.0  # room around a start the optical axis must find on the part
 
     def __post_init__(self) -> None:
+        _check_part_options(self)
         require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
         for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
             _require_range(name, getattr(self, name))
@@ -209,6 +220,34 @@ class EnvConfig:
         if self.perception_model == "surrogate":
             return "surrogate"
         return "raycast" if self.uses_raycast else "render"
+
+
+def _check_part_options(cfg: EnvConfig) -> None:
+    """Normalise ``part`` to a tuple of path strings and check the part options' ranges (the
+    files themselves are read by the env: ``inspect_env.scene.part.load_part``)."""
+    from pathlib import Path
+
+    from inspect_env.scene.part import PART_NORMALS, PART_UNITS
+
+    part = cfg.part
+    if isinstance(part, str | Path):
+        part = (part,)
+    require(
+        isinstance(part, tuple | list) and all(isinstance(p, str | Path) for p in part),
+        f"part must be a mesh file or a list of them, got {cfg.part!r}",
+    )
+    object.__setattr__(cfg, "part", tuple(str(p) for p in part))
+    require(cfg.part_units in PART_UNITS, f"part_units must be one of {tuple(PART_UNITS)}")
+    require(
+        isinstance(cfg.part_scale, int | float) and math.isfinite(cfg.part_scale)
+        and cfg.part_scale > 0,
+        f"part_scale must be a number > 0, got {cfg.part_scale!r}",
+    )  # fmt: skip
+    require(cfg.part_normals in PART_NORMALS, f"part_normals must be one of {PART_NORMALS}")
+    _require_range("part_yaw_deg", cfg.part_yaw_deg, low=-360.0, high=360.0)
+    _require_range("part_tilt_deg", cfg.part_tilt_deg, low=0.0, high=90.0)
+    require(0 <= cfg.part_jitter_m <= 0.3, "part_jitter_m must lie in [0, 0.3] m")
+    require(0 <= cfg.part_scan_margin_m <= 0.5, "part_scan_margin_m must lie in [0, 0.5] m")
 
 
 def paper_overrides() -> dict[str, Any]:

@@ -23,8 +23,9 @@ optical-axis hit point; NaN if the axis misses the surface), ``n_true_cam``, ``s
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -55,10 +56,25 @@ from inspect_env.robot.sim import ArmSim
 from inspect_env.scene.builder import SceneIndex, apply_surface, build_model, place_surface
 from inspect_env.scene.episode import Episode, sample_episode
 from inspect_env.scene.operators import Operator
+from inspect_env.scene.part import load_part
+from inspect_env.scene.part_contact import ArmClearance
+from inspect_env.scene.part_start import PartStartSampler, Rejection, describe
+from inspect_env.scene.part_surface import PartKind, register_part
 from inspect_env.scene.truth import AxisTruth, axis_truth
 from inspect_env.sensing.sim_d405 import Frame, SimD405
 
 MAX_RESET_TRIES = 30
+MAX_PART_DRAWS = 400  # start draws on a part before the reset gives up (most are cheap)
+
+
+def _load_parts(cfg: EnvConfig) -> list[PartKind]:
+    """The config's part files, loaded and registered as surface kinds (duplicates once)."""
+    kinds: dict[str, PartKind] = {}
+    for path in cfg.part:
+        part = load_part(path, cfg.part_units, cfg.part_scale, cfg.part_normals)
+        kind = register_part(part)
+        kinds.setdefault(kind.name, kind)
+    return list(kinds.values())
 
 
 def _config(
@@ -104,7 +120,8 @@ class InspectSurfaceEnv(gym.Env):
         self.metadata = {**self.metadata, "render_fps": self.cfg.ctrl_hz}
         self.intrinsics = Intrinsics.d405(*self.cfg.resolution)
         self.perception_cfg = self.cfg.perception
-        self.model = build_model(self.intrinsics)
+        self.part_kinds = _load_parts(self.cfg)
+        self.model = build_model(self.intrinsics, parts=self.part_kinds)
         self.model.opt.timestep = self.cfg.sim_dt_s
         self.sim = ArmSim(model=self.model)
         self.data = self.sim.data
@@ -138,21 +155,35 @@ class InspectSurfaceEnv(gym.Env):
         self.task = self.cfg.task
         self._action_scale = self.task.action_scale
         self._workspace = np.asarray(self.task.workspace_m, dtype=float)
+        self._active_part: PartKind | None = None  # the part of this episode, if any
+        self._part_by_name = {k.name: k for k in self.part_kinds}
+        self._part_sampler: PartStartSampler | None = None
+        self._clearance: ArmClearance | None = None
+        if self.part_kinds:
+            self._part_sampler = PartStartSampler(
+                self.part_kinds, self.cfg, self.intrinsics, self.perception_cfg,
+                self.sim.T_base_world,
+            )  # fmt: skip
+            self._clearance = ArmClearance(self.model, self.scene.mocap_id)
 
     # --- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if options:
             raise ValueError(f"reset options are not supported, got {sorted(options)}")
-        for _ in range(MAX_RESET_TRIES):
-            episode = sample_episode(self.cfg, self.np_random)
-            if self._start(episode):
-                break
+        rejections: Counter = Counter()
+        if self._part_sampler is not None:
+            episode = self._part_episode(rejections)
         else:
-            raise ModelError(
-                f"no reachable start pose in {MAX_RESET_TRIES} draws; "
-                "narrow initial_error_deg / plane_tilt_deg"
-            )
+            for _ in range(MAX_RESET_TRIES):
+                episode = sample_episode(self.cfg, self.np_random)
+                if self._start(episode):
+                    break
+            else:
+                raise ModelError(
+                    f"no reachable start pose in {MAX_RESET_TRIES} draws; "
+                    "narrow initial_error_deg / plane_tilt_deg"
+                )
         self.episode = episode
         self.sensor.reset(episode.noise, self.np_random)
         self.operator.reset(self.np_random)
@@ -168,10 +199,50 @@ class InspectSurfaceEnv(gym.Env):
         self._frames: deque[Frame] = deque([first] * n, maxlen=n)
         info = self._info()
         info["initial_error_deg"] = episode.initial_error_deg
+        if self._active_part is not None:
+            info.update(self._part_info(rejections))
         return self._observation(), info
+
+    def _part_episode(self, rejections: Counter) -> Episode:
+        """Draw part episodes until one starts (``scene.part_start``); a ``ModelError``
+        naming the refusals by reason when none does in ``MAX_PART_DRAWS``."""
+        sampler = self._part_sampler
+        if sampler is None:
+            raise ModelError("this env has no part (option part=FILE)")
+        for _ in range(MAX_PART_DRAWS):
+            episode = sampler.draw(self.np_random, rejections)
+            if episode is None:
+                continue
+            reason = self._start_refusal(episode)
+            if reason is None:
+                return episode
+            rejections[reason] += 1
+        names = ", ".join(Path(k.part.path).name for k in self.part_kinds)
+        raise ModelError(
+            f"no valid start pose on {names} in {MAX_PART_DRAWS} draws (refused: "
+            f"{describe(rejections)}); scale the part (part_scale), widen part_tilt_deg or "
+            "narrow initial_error_deg"
+        )
+
+    def _part_info(self, rejections: Counter) -> dict[str, Any]:
+        """What a reset tells about the part: its record, its pose, the refused draws."""
+        ep, kind = self.episode, self._part_by_name[self.episode.surface.kind]
+        return {
+            "part": kind.part.record(),
+            "T_world_part": {
+                "p_m": [float(v) for v in ep.p_world_surface],
+                "q_wxyz": [float(v) for v in matrix_to_quat(ep.R_world_surface)],
+            },
+            "start_rejections": {Rejection(k).value: int(n) for k, n in rejections.items()},
+        }
 
     def _start(self, ep: Episode) -> bool:
         """Apply an episode to model and data; False if its start pose is unreachable."""
+        return self._start_refusal(ep) is None
+
+    def _start_refusal(self, ep: Episode) -> Rejection | None:
+        """Apply an episode to model and data; why its start pose is refused, or None."""
+        self._active_part = self._part_by_name.get(ep.surface.kind)
         hfield_changed = apply_surface(self.model, self.scene, ep.surface)
         self._apply_mount_error(ep)
         self.sim.servo.config = replace(
@@ -184,16 +255,18 @@ class InspectSurfaceEnv(gym.Env):
         q, ok = solve_ik(
             self.model, idx, idx.site_camera, ep.R_world_cam, ep.p_world_cam, C.UR5E_HOME_Q
         )
-        if not ok or self._near_singular(q):
-            return False
+        if not ok:
+            return Rejection.IK
+        if self._near_singular(q):
+            return Rejection.SINGULAR
         self.sim.reset_to(q)  # resets data (mocap included): place the surface after it
         place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
         mujoco.mj_forward(self.model, self.data)
         if self._contact_with_surface():
-            return False
+            return Rejection.CONTACT
         if hfield_changed:
             self._upload_hfield()
-        return True
+        return None
 
     def _upload_hfield(self) -> None:
         """Re-upload the height field to the GL contexts that already exist (others build fresh)."""
@@ -332,6 +405,8 @@ class InspectSurfaceEnv(gym.Env):
         }
 
     def _contact_with_surface(self) -> bool:
+        if self._active_part is not None and self._clearance is not None:  # the real triangles
+            return self._clearance.touching(self.data, self._active_part.geometry)
         if self.data.ncon == 0:
             return False
         return bool(np.isin(self.data.contact.geom, self._surface_geom_ids).any())

@@ -230,7 +230,8 @@ class EpisodeTrace:
     (bool); ``error_base`` (k, 3) [rad, base frame]. ``termination_reason``: "" if it ran to
     the end. Optional (empty if not recorded): ``standoff_m`` (k,) the distance along the
     optical axis to the surface [m] (NaN off the surface), ``twist_cam`` (k, 6) the measured
-    camera twist and ``operator_cmd`` (k, 6) the operator's command [m/s, rad/s, cam frame].
+    camera twist and ``operator_cmd`` (k, 6) the operator's command [m/s, rad/s, cam frame],
+    ``pose_world_cam`` (k, 7) the true camera pose in the world (``p`` [m], ``q`` w, x, y, z).
     """
 
     t_s: F
@@ -245,6 +246,8 @@ class EpisodeTrace:
     standoff_m: F = field(default_factory=lambda: np.empty(0))
     twist_cam: F = field(default_factory=lambda: np.empty((0, 6)))
     operator_cmd: F = field(default_factory=lambda: np.empty((0, 6)))
+    # (k, 7): the true camera pose in the world, position [m] and quaternion (w, x, y, z)
+    pose_world_cam: F = field(default_factory=lambda: np.empty((0, 7)))
 
     @property
     def terminated(self) -> bool:

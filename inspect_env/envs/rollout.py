@@ -10,8 +10,9 @@ import math
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from inspect_env.core.frames import rotvec_to_matrix
+from inspect_env.core.frames import invert_T, matrix_to_quat, pose_to_T, rotvec_to_matrix
 from inspect_env.envs import metrics as M
 
 
@@ -19,7 +20,24 @@ class _NoTorque:
     last_output = None
 
 
-def _row(info: dict[str, Any], policy: Any, obs: dict[str, Any]) -> list[float]:
+def _T_world_base(env: Any) -> NDArray[np.float64] | None:
+    """The env's (fixed) base pose in the world, if it is a simulated one."""
+    sim = getattr(getattr(env, "unwrapped", env), "sim", None)
+    T = getattr(sim, "T_base_world", None)
+    return None if T is None else invert_T(np.asarray(T, dtype=float))
+
+
+def _pose_world(info: dict[str, Any], T_world_base: NDArray[np.float64] | None) -> list[float]:
+    """The true camera pose in the world: p [m] and q (w, x, y, z); NaN off the sim."""
+    if T_world_base is None:
+        return [math.nan] * 7
+    T = T_world_base @ pose_to_T(np.asarray(info["T_base_cam_true"], dtype=float))
+    return [*T[:3, 3], *matrix_to_quat(T[:3, :3])]
+
+
+def _row(
+    info: dict[str, Any], policy: Any, obs: dict[str, Any], T_world_base: Any = None
+) -> list[float]:
     out = getattr(policy, "last_output", None)
     tau, sat = (out.torque_norm_nm, float(out.saturated)) if out is not None else (math.nan, 0.0)
     R_base_cam = rotvec_to_matrix(np.asarray(info["T_base_cam_true"])[3:6])
@@ -38,6 +56,7 @@ def _row(info: dict[str, Any], policy: Any, obs: dict[str, Any]) -> list[float]:
         info["standoff_m"],
         *np.asarray(info["twist_cam"], dtype=float),
         *np.asarray(obs["operator_cmd"], dtype=float),
+        *_pose_world(info, T_world_base),
     ]
 
 
@@ -48,15 +67,16 @@ def rollout(
     the state at ``t_k`` and the command issued then; a terminal state is the last row."""
     obs, info = env.reset(seed=seed)
     first_info = info
+    T_wb = _T_world_base(env)
     policy.reset()
     rows, reason = [], ""
     for _ in range(n_steps):
         action = policy.act(obs)
-        rows.append(_row(info, policy, obs))
+        rows.append(_row(info, policy, obs, T_wb))
         obs, _, terminated, _, info = env.step(action)
         if terminated:
             reason = info["termination_reason"] or "terminated"
-            rows.append(_row(info, _NoTorque(), obs))
+            rows.append(_row(info, _NoTorque(), obs, T_wb))
             break
     a = np.asarray(rows, dtype=float)
     trace = M.EpisodeTrace(
@@ -72,5 +92,6 @@ def rollout(
         standoff_m=a[:, 13],
         twist_cam=a[:, 14:20],
         operator_cmd=a[:, 20:26],
+        pose_world_cam=a[:, 26:33],
     )
     return trace, first_info

@@ -8,8 +8,10 @@ height field is refilled (then re-uploaded to the renderer's GL context).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -37,12 +39,17 @@ SURFACE_GEOMS = {  # SurfaceKind.geom -> the MJCF geom that draws it
     "hfield": "surface_hfield",
 }
 HFIELD_NAME = "surface_hfield"
+PART_GEOM_PREFIX = "surface_part:"  # + the rest of the part kind's name: see part_geom
 VISIBLE_GROUP, HIDDEN_GROUP = 0, 5
 TABLE_TOP_Z_M = 0.0
 
 
-def build_model(intrinsics: Intrinsics, model_path: str | Path | None = None) -> mujoco.MjModel:
-    """Compile UR5e + table + surface body, with the D405 camera matched to ``intrinsics``."""
+def build_model(
+    intrinsics: Intrinsics, model_path: str | Path | None = None, parts: Sequence[Any] = ()
+) -> mujoco.MjModel:
+    """Compile UR5e + table + surface body, with the D405 camera matched to ``intrinsics``;
+    each of ``parts`` (``scene.part_surface.PartKind``) adds a mesh geom to the surface body
+    (:func:`add_part_geoms`)."""
     spec = mujoco.MjSpec.from_file(str(model_path or default_model_path()))
     spec.visual.global_.offwidth = max(640, intrinsics.width)
     spec.visual.global_.offheight = max(480, intrinsics.height)
@@ -84,14 +91,50 @@ def build_model(intrinsics: Intrinsics, model_path: str | Path | None = None) ->
         name=SURFACE_GEOMS["hfield"], type=mujoco.mjtGeom.mjGEOM_HFIELD, rgba=rgba
     )
     hgeom.hfieldname = HFIELD_NAME
+    add_part_geoms(spec, body, parts)
     model = spec.compile()
     set_depth_clip(model)
     for name in SURFACE_GEOMS.values():  # their pose is edited per episode: no frame shortcut
         model.geom_sameframe[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)] = 0
+    for kind in parts:
+        gid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, part_geom(kind))
+        model.geom_sameframe[gid] = 0
     # The camera site gets a per-episode mount error; compiled with identity rotation it would
     # take the body's rotation and ignore an edited site_quat (the MuJoCo camera would not).
     model.site_sameframe[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, C.SITE_CAMERA)] = 0
     return model
+
+
+def part_geom(kind: Any) -> str:
+    """The MJCF geom name that draws part kind ``kind``."""
+    return f"surface_{kind.name}"  # kind names start with "part:"
+
+
+def add_part_geoms(spec: mujoco.MjSpec, body: Any, parts: Sequence[Any]) -> None:
+    """One mesh asset and geom per part in the surface body, hidden until an episode shows it.
+
+    The geom never collides in MuJoCo (``contype = conaffinity = 0``): MuJoCo would collide the
+    mesh's convex hull, which is wrong for a concave part; the arm's clearance to the real
+    triangles is tested instead (:mod:`inspect_env.scene.part_contact`). Ray casts and the
+    renderer use the triangles themselves. Shell inertia: open meshes have no volume.
+    """
+    for kind in parts:
+        part = kind.part
+        mesh = spec.add_mesh()
+        mesh.name = f"mesh_{kind.name}"
+        mesh.uservert = part.vertices.astype(np.float32).ravel().tolist()
+        mesh.userface = part.faces.ravel().tolist()
+        mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+        mesh.maxhullvert = 16  # the hull is never collided with: keep its build cheap
+        body.add_geom(
+            name=part_geom(kind),
+            type=mujoco.mjtGeom.mjGEOM_MESH,
+            meshname=mesh.name,
+            rgba=[0.75, 0.78, 0.82, 1],
+            group=HIDDEN_GROUP,
+            contype=0,
+            conaffinity=0,
+        )
 
 
 def _set_bounds(model: mujoco.MjModel, gid: int, center: list[float], half: list[float]) -> None:
@@ -114,19 +157,25 @@ class SceneIndex:
             k: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, v)
             for k, v in SURFACE_GEOMS.items()
         }
+        for gid in range(model.ngeom):  # the parts' geoms, keyed by their kind's name
+            name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, gid) or ""
+            if name.startswith(PART_GEOM_PREFIX):
+                geoms[name.removeprefix("surface_")] = gid
         body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, C.SURFACE_BODY)
         hf = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_HFIELD, HFIELD_NAME)
         return cls(geoms=geoms, mocap_id=int(model.body_mocapid[body]), hfield_id=hf)
 
 
 def apply_surface(model: mujoco.MjModel, scene: SceneIndex, surface: Surface) -> bool:
-    """Show the geom of ``surface.kind`` with its shape; return True if the hfield changed."""
-    active = surface_kind(surface.kind).geom
+    """Show the geom of ``surface.kind`` with its shape; return True if the hfield changed.
+    A part's geom is keyed by its kind's name and never collides (``add_part_geoms``)."""
+    active = surface.kind if surface.kind in scene.geoms else surface_kind(surface.kind).geom
     for key, gid in scene.geoms.items():
         on = key == active
+        collides = on and key in SURFACE_GEOMS
         model.geom_group[gid] = VISIBLE_GROUP if on else HIDDEN_GROUP
-        model.geom_contype[gid] = 1 if on else 0
-        model.geom_conaffinity[gid] = 1 if on else 0
+        model.geom_contype[gid] = 1 if collides else 0
+        model.geom_conaffinity[gid] = 1 if collides else 0
     r = surface.params.get("radius", 0.1)
     if active == "cylinder":
         gid = scene.geoms["cylinder"]

@@ -60,7 +60,7 @@ def _perpendicular_axis(n: F, azimuth: float) -> F:
     return np.cos(azimuth) * a + np.sin(azimuth) * b
 
 
-def _camera_start(
+def camera_start(
     normal: F, anchor: F, error_rad: float, azimuth: float, roll: float, standoff: float
 ) -> tuple[F, F]:
     """Camera pose looking at ``anchor`` with its axis ``error_rad`` off ``-normal``."""
@@ -125,29 +125,28 @@ def sample_episode(config: EpisodeDistribution, rng: np.random.Generator) -> Epi
     a_local = anchor_local(surface)
     p_ws = anchor - R_ws @ a_local
     normal = R_ws @ normal_local(surface, a_local)
+    error_deg, azimuth, roll = start_angles(config, rng)
+    R_wc, p_wc = camera_start(
+        normal, anchor, np.radians(error_deg), azimuth, roll, config.standoff_m
+    )
+    return Episode(surface, R_ws, p_ws, anchor, normal, R_wc, p_wc, error_deg,
+                   *sensor_and_servo_draws(config, rng))  # fmt: skip
+
+
+def start_angles(config: EpisodeDistribution, rng: np.random.Generator) -> tuple[float, ...]:
+    """Draw 3 of the module docstring: initial error [deg], its axis azimuth [rad], roll [rad]."""
     error_deg = float(rng.uniform(*config.initial_error_deg))
     azimuth = float(rng.uniform(0.0, 2 * np.pi))
     roll = np.radians(float(rng.uniform(*config.roll_deg)))
-    R_wc, p_wc = _camera_start(
-        normal, anchor, np.radians(error_deg), azimuth, roll, config.standoff_m
-    )
+    return error_deg, azimuth, roll
+
+
+def sensor_and_servo_draws(config: EpisodeDistribution, rng: np.random.Generator) -> tuple:
+    """Draw 4 of the module docstring, in its order: the depth error model, servo latency and
+    gain, the camera-mount rotation and offset (``Episode``'s fields from ``noise`` on)."""
     noise = _noise(config, rng)
     latency = float(rng.uniform(*config.servo_latency_s))
     gain = float(rng.uniform(*config.servo_gain))
     mount_rv = rng.normal(0.0, np.radians(config.mount_error_deg) / np.sqrt(3), 3)
     mount_dp = rng.normal(0.0, config.mount_error_m / np.sqrt(3), 3)
-    return Episode(
-        surface,
-        R_ws,
-        p_ws,
-        anchor,
-        normal,
-        R_wc,
-        p_wc,
-        error_deg,
-        noise,
-        latency,
-        gain,
-        mount_rv,
-        mount_dp,
-    )
+    return noise, latency, gain, mount_rv, mount_dp

@@ -18,7 +18,15 @@ scan-slow,   ``scan`` with the operator at 0.01 / 0.05 m/s (the speed sweep)    
 scan-fast
 scan-r<R>    ``scan`` over convex and concave cylinders and spheres of radius R          12
              (0.05, 0.1, 0.2, 0.5 m: the curvature sweep)
+part         your part (``--part FILE``, a mesh): static alignment from 5-45 deg at     30
+             a random point of it, error terms on, 15 s (``randomised`` on a part)
+part-scan    a scanning operator (0.02 m/s, 2.5 s legs: a 5 cm raster) over your       30
+             part, 5-20 deg start, starts with 5 cm of part around them, 20 s
 ============ ====================================================================== ========
+
+The part scenarios need ``--part FILE`` (``needs_part``); the raster of part-scan is shorter
+than scan's 8 cm so that it stays on parts of 15-30 cm, and its starts keep 5 cm of part
+around them (``part_scan_margin_m``).
 
 Episode counts: the paper-* and human-30 scenes are one flat plane with one start angle; the
 seed changes only the tilt axis azimuth and the camera's error draws, so a few episodes show
@@ -65,6 +73,7 @@ class Scenario:
             (``tracking_error_deg``, for scanning).
         success_error_deg: the success threshold on that error [deg].
         human_baseline: compare the convergence times with the paper's ten human trials.
+        needs_part: runs on a part given by the user (``env_options["part"]``, ``--part``).
     """
 
     name: str
@@ -78,6 +87,7 @@ class Scenario:
     judge: str = "final"
     success_error_deg: float = 1.0
     human_baseline: bool = False
+    needs_part: bool = False
 
     def env_kwargs(self, noise: str, include_depth: bool) -> dict[str, Any]:
         """Keyword arguments of ``InspectSurfaceEnv`` for this scenario."""
@@ -98,6 +108,7 @@ def _frozen(**kw: Any) -> Mapping[str, Any]:
 CURVED_KINDS = ("cyl_convex", "cyl_concave", "sphere", "freeform")
 RADIUS_KINDS = ("cyl_convex", "cyl_concave", "sphere")
 SWEEP_RADII_M = (0.05, 0.1, 0.2, 0.5)
+PART_SCAN_LEG_M = 0.05  # part-scan's raster leg (0.02 m/s for 2.5 s), kept on the part
 SWEEP_SPEEDS_MPS = {"scan": 0.02, "scan-slow": 0.01, "scan-fast": 0.05}
 
 
@@ -142,6 +153,14 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
         "randomised", "env preset 'randomised': all surface kinds, 5-45 deg, error terms on",
         "randomised", _frozen(), _frozen(), 15.0, 50),
     **_scan_family(),
+    "part": Scenario(
+        "part", "your part (--part FILE): 5-45 deg start at a random point, error terms on",
+        "randomised", _frozen(), _frozen(), 15.0, 30, needs_part=True),
+    "part-scan": Scenario(
+        "part-scan", "scanning operator (0.02 m/s, 5 cm raster) over your part, 5-20 deg start",
+        "randomised", _frozen(initial_error_deg=(5.0, 20.0), part_scan_margin_m=PART_SCAN_LEG_M,
+                              operator=_frozen(kind="scan", speed_mps=0.02, leg_s=2.5)),
+        _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True),
 })  # fmt: skip
 
 DEFAULT_SCENARIOS: tuple[str, ...] = ("paper-15", "paper-40", "human-30", "randomised")

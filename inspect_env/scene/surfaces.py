@@ -48,7 +48,7 @@ F = NDArray[np.float64]
 HFIELD_HALF_EXTENT_M = 0.22
 HFIELD_N = 96  # rows = cols; 4.6 mm grid over 0.44 m
 PLANE_HALF_EXTENT_M = 0.25
-GEOMS = ("plane", "cylinder", "sphere", "hfield")  # the scene's surface geoms (scene.builder)
+GEOMS = ("plane", "cylinder", "sphere", "hfield", "mesh")  # the scene's surface geoms (builder)
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,11 @@ class SurfaceKind(ABC):
     def anchor(self, params: dict[str, float]) -> F:
         """The local point the camera is aimed at when an episode starts (on the surface)."""
         return np.zeros(3)
+
+    def seen_normal(self, params: dict[str, float], p_local: F, d_local: F) -> F:
+        """The normal at ``p_local`` as a ray along ``d_local`` [local] sees it (a mesh part
+        needs the ray to find its triangle); the analytic kinds' own normal."""
+        return self.normal(params, p_local)
 
 
 def _tilt(rng: np.random.Generator, max_deg: float) -> tuple[float, float, float]:
@@ -337,6 +342,12 @@ def height(surface: Surface, x: F, y: F) -> F:
 def normal_local(surface: Surface, p_local: F) -> F:
     """Outward unit normal [local frame] of the surface at (or nearest to) ``p_local`` [m]."""
     return surface_kind(surface.kind).normal(surface.params, p_local)
+
+
+def normal_seen(surface: Surface, p_local: F, d_local: F) -> F:
+    """The outward normal [local] where a ray along ``d_local`` meets the surface at
+    ``p_local`` (``SurfaceKind.seen_normal``)."""
+    return surface_kind(surface.kind).seen_normal(surface.params, p_local, d_local)
 
 
 def anchor_local(surface: Surface) -> F:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from inspect_env.core.frames import angle_between_deg, quat_to_matrix
 from inspect_env.robot.model import site_T_world
 from inspect_env.scene.builder import SceneIndex
-from inspect_env.scene.surfaces import Surface, normal_local
+from inspect_env.scene.surfaces import Surface, normal_seen
 
 F = NDArray[np.float64]
 SCENE_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # table and surface: geom group 0
@@ -82,4 +82,4 @@ def axis_truth(
         return AxisTruth(R_wc, math.nan, None)
     R_ws = quat_to_matrix(data.mocap_quat[scene.mocap_id])
     p_local = R_ws.T @ (p_wc + dist * z - data.mocap_pos[scene.mocap_id])
-    return AxisTruth(R_wc, float(dist), R_ws @ normal_local(surface, p_local))
+    return AxisTruth(R_wc, float(dist), R_ws @ normal_seen(surface, p_local, R_ws.T @ z))

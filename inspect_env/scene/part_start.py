@@ -1,0 +1,202 @@
+"""Start poses on a part: where the part stands, where on it the camera starts, and why a draw
+was refused.
+
+One draw (an explicit function of the config and the env's generator, in this order):
+
+1. the part ~ uniform over the env's parts;
+2. its pose: yaw about the world vertical ~ U(``part_yaw_deg``), then a tilt ~
+   U(``part_tilt_deg``) about a horizontal axis of azimuth ~ U(0, 2 pi); the centre of its
+   bounds at ``P_NOMINAL_WORLD`` (x, y) + U(-j, j)^2 with j = ``part_jitter_m``, raised so the
+   part clears the table top (z = max(P_NOMINAL z, table + half its height));
+3. the anchor: a triangle ~ area-weighted, a point in it ~ uniform; its truth normal n
+   (outward; an open mesh is a sheet with two sides, and the upper one is taken);
+4. the start angles as every scene's (``episode.start_angles``): the camera at ``standoff_m``
+   from the anchor on an axis tilted from -n by the initial error, rolled;
+5. the sensor and servo draws (``episode.sensor_and_servo_draws``).
+
+Refused, counted by reason (:class:`Rejection`), checked cheapest first:
+``facing`` the normal points more than 30 deg below the horizon (the camera would have to look
+up from under the part); ``workspace`` the camera, at the start or aligned at the standoff,
+leaves the task's workspace box (shrunk by 5 cm) or comes within 5 cm of the table;
+``occluded`` the part hides the anchor from the start camera; ``edge`` one of a 5 x 5 grid of
+the perception ROI's rays misses the part (at the start pose or aligned), or, with
+``part_scan_margin_m`` > 0, the optical axis misses the part at one of 8 points that far from
+the anchor (room for a scanning operator); then in the env ``ik`` no joint solution,
+``singular`` a start where the servo already slows down, ``contact`` the arm touches the part.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import Counter
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from inspect_env.core.frames import rotvec_to_matrix
+from inspect_env.core.intrinsics import Intrinsics
+from inspect_env.perception.estimator import PerceptionConfig, default_roi
+from inspect_env.scene.builder import TABLE_TOP_Z_M
+from inspect_env.scene.episode import (
+    P_NOMINAL_WORLD,
+    Episode,
+    camera_start,
+    sensor_and_servo_draws,
+    start_angles,
+)
+from inspect_env.scene.part_surface import PartKind
+from inspect_env.scene.surfaces import Surface
+
+F = NDArray[np.float64]
+FACING_MIN_Z = -math.sin(math.radians(30.0))
+WORKSPACE_MARGIN_M = 0.05
+TABLE_CLEARANCE_M = 0.05
+ROI_GRID = 5
+SCAN_DIRECTIONS = 8
+
+
+class Rejection(enum.StrEnum):
+    """Why a start draw was refused (module docstring)."""
+
+    FACING = "facing"
+    WORKSPACE = "workspace"
+    OCCLUDED = "occluded"
+    EDGE = "edge"
+    IK = "ik"
+    SINGULAR = "singular"
+    CONTACT = "contact"
+
+
+def describe(counts: Counter) -> str:
+    """``"ik 12, edge 3"``: the counts of a sampler's refusals, largest first."""
+    items = sorted(counts.items(), key=lambda kv: -kv[1])
+    return ", ".join(f"{Rejection(k).value} {n}" for k, n in items) or "none"
+
+
+def _roi_rays_cam(intrinsics: Intrinsics, perception: PerceptionConfig) -> F:
+    """Unit rays (ROI_GRID^2, 3) [cam frame] over the perception ROI's window."""
+    roi = default_roi(intrinsics, perception)
+    u = np.linspace(roi.u0, roi.u1 - 1, ROI_GRID)
+    v = np.linspace(roi.v0, roi.v1 - 1, ROI_GRID)
+    uu, vv = np.meshgrid(u, v)
+    rays = np.stack(
+        [(uu - intrinsics.cx) / intrinsics.fx, (vv - intrinsics.cy) / intrinsics.fy,
+         np.ones_like(uu)], axis=-1,
+    ).reshape(-1, 3)  # fmt: skip
+    return rays / np.linalg.norm(rays, axis=1, keepdims=True)
+
+
+def _aligned(normal: F, anchor: F, standoff: float) -> tuple[F, F]:
+    return camera_start(normal, anchor, 0.0, 0.0, 0.0, standoff)
+
+
+class PartStartSampler:
+    """Draws part episodes (module docstring); the env adds the checks that need the arm."""
+
+    def __init__(
+        self,
+        kinds: Sequence[PartKind],
+        config: Any,
+        intrinsics: Intrinsics,
+        perception: PerceptionConfig,
+        T_base_world: F,
+    ) -> None:
+        self.kinds, self.cfg = list(kinds), config
+        self._rays_cam = _roi_rays_cam(intrinsics, perception)
+        self._T_base_world = np.asarray(T_base_world, float)
+        box = np.asarray(config.workspace_m, float)
+        self._box = box + np.array([WORKSPACE_MARGIN_M, -WORKSPACE_MARGIN_M])
+        self._cdf = [np.cumsum(k.part.face_areas) / k.part.face_areas.sum() for k in self.kinds]
+
+    def draw(self, rng: np.random.Generator, rejections: Counter) -> Episode | None:
+        """One draw; ``None`` (and one more count in ``rejections``) when refused."""
+        i = int(rng.integers(len(self.kinds)))
+        kind = self.kinds[i]
+        R_wp, p_wp = self._pose(kind, rng)
+        a_local, n_local = self._anchor(i, rng)
+        anchor, normal = R_wp @ a_local + p_wp, R_wp @ n_local
+        error_deg, azimuth, roll = start_angles(self.cfg, rng)
+        R_wc, p_wc = camera_start(
+            normal, anchor, math.radians(error_deg), azimuth, roll, self.cfg.standoff_m
+        )
+        rest = sensor_and_servo_draws(self.cfg, rng)
+        reason = self._refusal(kind, R_wp, p_wp, anchor, normal, R_wc, p_wc)
+        if reason is not None:
+            rejections[reason] += 1
+            return None
+        return Episode(Surface(kind.name), R_wp, p_wp, anchor, normal, R_wc, p_wc, error_deg, *rest)
+
+    def _pose(self, kind: PartKind, rng: np.random.Generator) -> tuple[F, F]:
+        """``R_world_part``, ``p_world_part`` (draw 2)."""
+        yaw = math.radians(rng.uniform(*self.cfg.part_yaw_deg))
+        tilt = math.radians(rng.uniform(*self.cfg.part_tilt_deg))
+        az = rng.uniform(0.0, 2 * math.pi)
+        R = rotvec_to_matrix([math.cos(az) * tilt, math.sin(az) * tilt, 0.0]) @ rotvec_to_matrix(
+            [0.0, 0.0, yaw]
+        )
+        lo, hi = kind.part.bounds_m
+        centre_local = 0.5 * (lo + hi)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])]) - centre_local  # fmt: skip
+        half_height = float(np.max(np.abs(corners @ R.T)[:, 2]))
+        jitter = rng.uniform(-1.0, 1.0, 2) * self.cfg.part_jitter_m
+        centre = np.array([
+            P_NOMINAL_WORLD[0] + jitter[0],
+            P_NOMINAL_WORLD[1] + jitter[1],
+            max(P_NOMINAL_WORLD[2], TABLE_TOP_Z_M + half_height),
+        ])  # fmt: skip
+        return R, centre - R @ centre_local
+
+    def _anchor(self, i: int, rng: np.random.Generator) -> tuple[F, F]:
+        """A point on part ``i`` (area-weighted) and its truth normal [part frame] (draw 3)."""
+        kind = self.kinds[i]
+        tri = int(min(np.searchsorted(self._cdf[i], rng.random()), len(self._cdf[i]) - 1))
+        r1, r2 = rng.random(2)
+        s = math.sqrt(r1)
+        bary = np.array([1.0 - s, s * (1.0 - r2), s * r2])
+        p = bary @ kind.part.vertices[kind.part.faces[tri]]
+        n = kind.geometry.normal_at(np.array([tri]), bary[None])[0]
+        if not kind.part.closed and n[2] < 0:  # a sheet has two sides: take the upper one
+            n = -n
+        return p, n
+
+    def _in_box(self, p_world: F) -> bool:
+        p_base = self._T_base_world[:3, :3] @ p_world + self._T_base_world[:3, 3]
+        inside = bool(((p_base >= self._box[:, 0]) & (p_base <= self._box[:, 1])).all())
+        return inside and p_world[2] >= TABLE_TOP_Z_M + TABLE_CLEARANCE_M
+
+    def _refusal(
+        self, kind: PartKind, R_wp: F, p_wp: F, anchor: F, normal: F, R_wc: F, p_wc: F
+    ) -> Rejection | None:
+        if normal[2] < FACING_MIN_Z:
+            return Rejection.FACING
+        R_al, p_al = _aligned(normal, anchor, self.cfg.standoff_m)
+        if not (self._in_box(p_wc) and self._in_box(p_al)):
+            return Rejection.WORKSPACE
+        to_local = lambda v: v @ R_wp  # noqa: E731  (row vectors: R_wp.T @ v)
+        d = (anchor - p_wc) / np.linalg.norm(anchor - p_wc)
+        t, _, _ = kind.geometry.cast(to_local(p_wc - p_wp)[None], to_local(d)[None])
+        if not t[0] > self.cfg.standoff_m - 2e-3:
+            return Rejection.OCCLUDED
+        for R, p in ((R_wc, p_wc), (R_al, p_al)):
+            dirs = to_local(self._rays_cam @ R.T)
+            origins = np.repeat(to_local(p - p_wp)[None], len(dirs), axis=0)
+            t, _, _ = kind.geometry.cast(origins, dirs)
+            if not np.isfinite(t).all():
+                return Rejection.EDGE
+        if self.cfg.part_scan_margin_m > 0 and not self._scan_room(kind, R_wp, p_wp, R_al, p_al):
+            return Rejection.EDGE
+        return None
+
+    def _scan_room(self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F) -> bool:
+        """The aligned camera's axis meets the part at 8 offsets of ``part_scan_margin_m``."""
+        ang = np.linspace(0.0, 2 * math.pi, SCAN_DIRECTIONS, endpoint=False)
+        m = self.cfg.part_scan_margin_m
+        offsets = (np.cos(ang)[:, None] * R_al[:, 0] + np.sin(ang)[:, None] * R_al[:, 1]) * m
+        origins = (p_al + offsets - p_wp) @ R_wp
+        dirs = np.repeat((R_al[:, 2] @ R_wp)[None], SCAN_DIRECTIONS, axis=0)
+        t, _, _ = kind.geometry.cast(origins, dirs)
+        return bool(np.isfinite(t).all())
