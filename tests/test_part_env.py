@@ -1,0 +1,187 @@
+"""A part in the env: gym.make(part=...), its start sampler, the concave-correct contact test,
+the depth render of the mesh, and the error recomputed from the mesh and the recorded pose."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from part_meshes import box, sphere, write_mesh
+
+import inspect_env  # noqa: F401  (registers the ids)
+from inspect_env.core.errors import ConfigError, ModelError
+from inspect_env.core.frames import quat_to_matrix
+from inspect_env.scene.builder import part_geom
+from inspect_env.scene.part import load_part
+
+
+@pytest.fixture(scope="module")
+def ball_mm(tmp_path_factory):
+    """A 240 mm ball in millimetres (as a CAD export would be)."""
+    v, f = sphere(120.0, 0.05)
+    return write_mesh(tmp_path_factory.mktemp("ball") / "ball.stl", v, f)
+
+
+def bowl(radius_m: float, chord_m: float):
+    """An open hemispherical bowl (opening up, rim at z = 0): a concave part."""
+    v, f = sphere(radius_m, chord_m)
+    keep = np.all(v[f][:, :, 2] <= 1e-9, axis=1)
+    f = f[keep][:, ::-1]  # the inside is the face that looks up
+    used = np.unique(f)
+    remap = np.full(len(v), -1)
+    remap[used] = np.arange(len(used))
+    return v[used], remap[f]
+
+
+def test_lite_env_on_a_part_resets_and_steps(ball_mm):
+    env = gym.make("InspectSurfaceLite-v0", part=str(ball_mm), part_units="mm")
+    obs, info = env.reset(seed=3)
+    assert info["surface_kind"].startswith("part:ball@")
+    assert info["part"]["units"] == "mm" and info["part"]["path"].endswith("ball.stl")
+    assert len(info["T_world_part"]["q_wxyz"]) == 4
+    assert set(info["start_rejections"]) <= {
+        "facing", "workspace", "occluded", "edge", "ik", "singular", "contact"
+    }  # fmt: skip
+    assert info["in_view"] and 5.0 <= info["error_deg"] <= 45.5  # mount error on top
+    assert info["standoff_m"] == pytest.approx(0.3, abs=0.01)
+    for _ in range(5):
+        obs, _, terminated, _, info = env.step(np.zeros(6))
+        assert not terminated and not info["collision"]
+    env.close()
+
+
+def test_parts_are_drawn_one_per_episode_and_reproducibly(ball_mm, tmp_path):
+    cube_m = write_mesh(tmp_path / "cube_m.stl", *box((0.12, 0.12, 0.12)))
+    with pytest.raises(ModelError, match="try --part-units m"):  # 0.24 mm read as mm
+        gym.make("InspectSurfaceLite-v0", part=[str(ball_mm), str(cube_m)], part_units="mm")
+    cube = write_mesh(tmp_path / "cube.stl", *box((120.0, 120.0, 120.0)))
+    env = gym.make("InspectSurfaceLite-v0", part=[str(ball_mm), str(cube), str(cube)],
+                   part_units="mm")  # fmt: skip
+    assert len(env.unwrapped.part_kinds) == 2  # the same file twice is one part
+    kinds = [env.reset(seed=s)[1]["surface_kind"].split("@")[0] for s in range(8)]
+    assert set(kinds) == {"part:ball", "part:cube"}
+    a = env.reset(seed=5)[1]["T_world_part"]
+    assert env.reset(seed=5)[1]["T_world_part"] == a
+    env.close()
+
+
+def test_a_part_with_no_valid_start_names_the_refusals(tmp_path):
+    tiny = write_mesh(tmp_path / "tiny.stl", *box((0.008, 0.008, 0.008)))
+    env = gym.make("InspectSurfaceLite-v0", part=str(tiny))
+    with pytest.raises(ModelError, match=r"no valid start pose on tiny.stl .*edge \d+"):
+        env.reset(seed=0)
+    env.close()
+
+
+def test_bad_part_options_are_refused():
+    with pytest.raises(ConfigError, match="part_units"):
+        gym.make("InspectSurfaceLite-v0", part="x.stl", part_units="cm")
+    with pytest.raises(ConfigError, match="part_scale"):
+        gym.make("InspectSurfaceLite-v0", part="x.stl", part_scale=-1)
+    with pytest.raises(ModelError, match="not found"):
+        gym.make("InspectSurfaceLite-v0", part="/nonexistent/x.stl")
+
+
+def test_contact_is_tested_against_the_triangles_not_the_hull(tmp_path):
+    """A camera in a bowl (inside its convex hull, clear of the shell) touches nothing; the
+    hull MuJoCo would collide says it does. The shell through the camera is a contact."""
+    v, f = bowl(0.2, 2e-4)
+    path = write_mesh(tmp_path / "bowl.stl", v, f)
+    env = gym.make("InspectSurfaceLite-v0", part=str(path)).unwrapped
+    env.reset(seed=0)
+    gid = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, "d405_housing")
+    housing = env.data.geom_xpos[gid].copy()
+    mocap = env.scene.mocap_id
+    env.data.mocap_quat[mocap] = [1, 0, 0, 0]
+    env.data.mocap_pos[mocap] = housing + [0, 0, 0.05]  # rim 5 cm above the camera
+    mujoco.mj_forward(env.model, env.data)
+    clearance = env._clearance.clearance_m(env.data, env._active_part.geometry)
+    assert 0.0 < clearance < 0.2 and not env._contact_with_surface()
+    env.data.mocap_pos[mocap] = housing + [0, 0, 0.2]  # the shell's lowest point at the camera
+    mujoco.mj_forward(env.model, env.data)
+    assert env._contact_with_surface()
+    env.close()
+
+
+def test_mujoco_would_collide_the_bowls_hull(tmp_path):
+    """Why the part's geom never collides in MuJoCo: a box inside the bowl, clear of its shell,
+    is a contact with the bowl's convex hull."""
+    v, f = bowl(0.2, 2e-4)
+    spec = mujoco.MjSpec()
+    mesh = spec.add_mesh()
+    mesh.name, mesh.uservert, mesh.userface = "bowl", v.ravel().tolist(), f.ravel().tolist()
+    mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    spec.worldbody.add_body(mocap=True).add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="bowl")
+    body = spec.worldbody.add_body(pos=[0, 0, -0.05])  # 15 cm from the shell
+    body.add_freejoint()
+    body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.02, 0.01])
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.ncon > 0
+
+
+def test_the_depth_render_draws_the_mesh(ball_mm):
+    env = gym.make("InspectSurface-v0", part=str(ball_mm), part_units="mm", noise="ideal")
+    obs, info = env.reset(seed=1)
+    depth = env.unwrapped.sensor.render_depth(env.unwrapped.data)
+    h, w = depth.shape
+    centre = float(np.median(depth[h // 2 - 2 : h // 2 + 3, w // 2 - 2 : w // 2 + 3]))
+    assert centre == pytest.approx(info["standoff_m"], abs=3e-3)
+    env.close()
+
+
+def _first_hits(o, d, tri_v):
+    """Moller-Trumbore against every triangle: (distance, triangle, barycentric) of the first."""
+    a, b, c = tri_v[:, 0], tri_v[:, 1], tri_v[:, 2]
+    e1, e2 = b - a, c - a
+    pv = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, pv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        tv = o - a
+        u = np.einsum("ij,ij->i", tv, pv) * inv
+        qv = np.cross(tv, e1)
+        v = (qv @ d) * inv
+        t = np.einsum("ij,ij->i", e2, qv) * inv
+    ok = (np.abs(det) > 1e-18) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    if not ok.any():
+        return math.inf, -1, None
+    k = int(np.nonzero(ok)[0][np.argmin(t[ok])])
+    return float(t[k]), k, np.array([1 - u[k] - v[k], u[k], v[k]])
+
+
+def test_error_recomputed_from_mesh_and_recorded_pose_matches_results(ball_mm, tmp_path):
+    from inspect_env.evaluation import harness
+
+    out = tmp_path / "run"
+    argv = ["--scenario", "part", "--part", str(ball_mm), "--part-units", "mm", "--episodes",
+            "1", "--duration", "1.5", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
+    assert harness.main(argv) == 0
+    results = json.loads((out / "part" / "results.json").read_text())
+    (ep,) = results["episodes"]
+    rec = ep["part"]
+    part = load_part(rec["path"], rec["units"], rec["scale"], rec["normals"])
+    assert part.sha256 == rec["sha256"]
+    R_wp = quat_to_matrix(ep["T_world_part"]["q_wxyz"])
+    p_wp = np.asarray(ep["T_world_part"]["p_m"])
+    tri_v = part.vertices[part.faces]
+    with (out / "part" / "episodes" / f"{ep['seed']}.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    errors = []
+    for row in rows:
+        p = np.array([float(row[f"p_world_cam_{c}"]) for c in "xyz"])
+        q = [float(row[f"q_world_cam_{c}"]) for c in "wxyz"]
+        z = quat_to_matrix(q)[:, 2]
+        t, k, bary = _first_hits((p - p_wp) @ R_wp, z @ R_wp, tri_v)
+        n = R_wp @ (bary @ part.corner_normals[k])
+        n /= np.linalg.norm(n)
+        n = -n if n @ z > 0 else n
+        errors.append(math.degrees(math.acos(np.clip(-z @ n, -1, 1))))
+        assert errors[-1] == pytest.approx(float(row["error_deg"]), abs=0.2)
+    assert np.mean(errors[-10:]) == pytest.approx(ep["final_error_deg"], abs=0.2)
