@@ -16,7 +16,6 @@ from part_meshes import box, sphere, write_mesh
 import inspect_env  # noqa: F401  (registers the ids)
 from inspect_env.core.errors import ConfigError, ModelError
 from inspect_env.core.frames import quat_to_matrix
-from inspect_env.scene.builder import part_geom
 from inspect_env.scene.part import load_part
 
 
@@ -160,8 +159,9 @@ def test_error_recomputed_from_mesh_and_recorded_pose_matches_results(ball_mm, t
     from inspect_env.evaluation import harness
 
     out = tmp_path / "run"
-    argv = ["--scenario", "part", "--part", str(ball_mm), "--part-units", "mm", "--episodes",
-            "1", "--duration", "1.5", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
+    argv = ["--scenario", "part", "--part", str(ball_mm), "--part-units", "mm"]
+    argv += ["--episodes", "1", "--duration", "1.5", "--workers", "1", "--no-plots"]
+    argv += ["--out", str(out)]
     assert harness.main(argv) == 0
     results = json.loads((out / "part" / "results.json").read_text())
     (ep,) = results["episodes"]
