@@ -64,7 +64,7 @@ from inspect_env.scene.truth import AxisTruth, axis_truth
 from inspect_env.sensing.sim_d405 import Frame, SimD405
 
 MAX_RESET_TRIES = 30
-MAX_PART_DRAWS = 400  # start draws on a part before the reset gives up (most are cheap)
+MAX_PART_DRAWS = 1000  # start draws on a part before the reset gives up (most are cheap)
 
 
 def _load_parts(cfg: EnvConfig) -> list[PartKind]:

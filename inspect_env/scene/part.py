@@ -42,6 +42,7 @@ PART_NORMALS = ("auto", "smooth", "faceted")
 PART_SUFFIXES = (".stl", ".obj", ".ply")
 CREASE_ANGLE_DEG = 30.0
 FLAT_EDGE_DEG = 0.5
+OPEN_EDGE_SHARE = 0.01
 # A part the UR5e can inspect: larger than a D405 ROI footprint, smaller than the arm's reach
 # times two. Outside these the file's units are almost surely not the ones given.
 PART_EXTENT_M = (0.01, 2.0)
@@ -64,7 +65,8 @@ class Part:
             ``faceted`` or ``mixed``; crease_fraction: see the module docstring.
         vertices (V, 3) [m]; faces (F, 3) vertex indices, counter-clockwise seen from outside;
         face_normals (F, 3); vertex_normals (V, 3); corner_normals (F, 3, 3) the normals the
-        truth interpolates; face_areas (F,) [m^2]; closed: every edge has two faces.
+        truth interpolates; face_areas (F,) [m^2]; closed: a solid (at most 1 % of the edges
+        have one face; a closed mesh wound inside-out was turned over).
     """
 
     path: str
@@ -224,8 +226,10 @@ def _edges(faces: NDArray[np.int32]) -> tuple[NDArray[np.int64], NDArray[np.int6
 
 
 def _closed(faces: NDArray[np.int32]) -> bool:
+    """A solid: at most ``OPEN_EDGE_SHARE`` of the edges have one face (a few holes, such as
+    the zero-area faces dropped at load leave, do not make a solid a sheet)."""
     _, counts = _edges(faces)
-    return bool((counts == 2).all())
+    return bool((counts == 1).mean() <= OPEN_EDGE_SHARE)
 
 
 def _signed_volume(vertices: F, faces: NDArray[np.int32]) -> float:

@@ -9,7 +9,7 @@ One draw (an explicit function of the config and the env's generator, in this or
    bounds at ``P_NOMINAL_WORLD`` (x, y) + U(-j, j)^2 with j = ``part_jitter_m``, raised so the
    part clears the table top (z = max(P_NOMINAL z, table + half its height));
 3. the anchor: a triangle ~ area-weighted, a point in it ~ uniform; its truth normal n
-   (outward; an open mesh is a sheet with two sides, and the upper one is taken);
+   (outward: the winding's side, as for every part; ``scene.part``);
 4. the start angles as every scene's (``episode.start_angles``): the camera at ``standoff_m``
    from the anchor on an axis tilted from -n by the initial error, rolled;
 5. the sensor and servo draws (``episode.sensor_and_servo_draws``).
@@ -159,8 +159,6 @@ class PartStartSampler:
         bary = np.array([1.0 - s, s * (1.0 - r2), s * r2])
         p = bary @ kind.part.vertices[kind.part.faces[tri]]
         n = kind.geometry.normal_at(np.array([tri]), bary[None])[0]
-        if not kind.part.closed and n[2] < 0:  # a sheet has two sides: take the upper one
-            n = -n
         return p, n
 
     def _in_box(self, p_world: F) -> bool:
