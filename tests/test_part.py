@@ -148,3 +148,18 @@ def test_part_kind_is_registered_once(sphere_file):
     b = register_part(load_part(sphere_file))
     assert a is b and isinstance(a, PartKind) and a.name.startswith("part:sphere@")
     assert math.isclose(np.linalg.norm(a.normal({}, np.array([0.0, 0.0, 0.2]))), 1.0)
+
+
+def test_binary_stl_reader_agrees_with_open3d_and_refuses_nan(tmp_path):
+    from inspect_env.scene.part import _read_binary_stl, _read_with_open3d
+
+    v, f = sphere(0.05, 5e-4)
+    path = write_mesh(tmp_path / "s.stl", v, f)
+    mine_v, mine_f = _read_binary_stl(path.read_bytes())
+    o3d_v, o3d_f = _read_with_open3d(path)
+    assert len(mine_v) == len(o3d_v) == len(v) and len(mine_f) == len(f)
+    np.testing.assert_allclose(mine_v[mine_f], o3d_v[o3d_f], atol=1e-7)  # same triangles
+    v_nan = v.copy()
+    v_nan[3] = np.nan
+    with pytest.raises(PartError, match="NaN"):
+        load_part(write_mesh(tmp_path / "nan.stl", v_nan, f))

@@ -209,17 +209,18 @@ class InspectSurfaceEnv(gym.Env):
         sampler = self._part_sampler
         if sampler is None:
             raise ModelError("this env has no part (option part=FILE)")
+        i = sampler.choose_part(self.np_random)
         for _ in range(MAX_PART_DRAWS):
-            episode = sampler.draw(self.np_random, rejections)
+            episode = sampler.draw(self.np_random, i, rejections)
             if episode is None:
                 continue
             reason = self._start_refusal(episode)
             if reason is None:
                 return episode
             rejections[reason] += 1
-        names = ", ".join(Path(k.part.path).name for k in self.part_kinds)
         raise ModelError(
-            f"no valid start pose on {names} in {MAX_PART_DRAWS} draws (refused: "
+            f"no valid start pose on {Path(sampler.kinds[i].part.path).name} in "
+            f"{MAX_PART_DRAWS} draws (refused: "
             f"{describe(rejections)}); scale the part (part_scale), widen part_tilt_deg or "
             "narrow initial_error_deg"
         )

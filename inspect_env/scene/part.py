@@ -42,7 +42,6 @@ PART_NORMALS = ("auto", "smooth", "faceted")
 PART_SUFFIXES = (".stl", ".obj", ".ply")
 CREASE_ANGLE_DEG = 30.0
 FLAT_EDGE_DEG = 0.5
-OPEN_EDGE_SHARE = 0.01
 # A part the UR5e can inspect: larger than a D405 ROI footprint, smaller than the arm's reach
 # times two. Outside these the file's units are almost surely not the ones given.
 PART_EXTENT_M = (0.01, 2.0)
@@ -65,8 +64,8 @@ class Part:
             ``faceted`` or ``mixed``; crease_fraction: see the module docstring.
         vertices (V, 3) [m]; faces (F, 3) vertex indices, counter-clockwise seen from outside;
         face_normals (F, 3); vertex_normals (V, 3); corner_normals (F, 3, 3) the normals the
-        truth interpolates; face_areas (F,) [m^2]; closed: a solid (at most 1 % of the edges
-        have one face; a closed mesh wound inside-out was turned over).
+        truth interpolates; face_areas (F,) [m^2]; closed: every edge has two faces (a solid;
+        wound inside-out, it was turned over).
     """
 
     path: str
@@ -126,12 +125,13 @@ def load_part(
     factor = PART_UNITS[units] * float(scale)
     _check_extent(p, vertices, units, scale)
     vertices = vertices * factor
-    faces, fn, areas = _face_geometry(vertices, faces, p)
     closed = _closed(faces)
+    faces, fn, areas = _face_geometry(vertices, faces, p)
     if closed and _signed_volume(vertices, faces) < 0:  # inside-out: turn it over
         faces, fn = faces[:, ::-1].copy(), -fn
-    vn, corners = _corner_normals(vertices, faces, fn, normals, crease_angle_deg)
     classification, fraction = classify(faces, fn, crease_angle_deg)
+    mode = "smooth" if normals == "auto" and fraction == 0.0 else normals  # no crease anywhere
+    vn, corners = _corner_normals(vertices, faces, fn, mode, crease_angle_deg)
     arrays = [vertices, faces, fn, vn, corners, areas]
     for a in arrays:
         a.setflags(write=False)
@@ -166,6 +166,46 @@ def _read_mesh(p: Path, raw: bytes) -> tuple[F, NDArray[np.int32]]:
     for magic, what in _MAGIC.items():
         if raw.startswith(magic):
             raise PartError(f"part file {p.name!r} is not a mesh: it holds {what}")
+    if p.suffix.lower() == ".stl" and _is_binary_stl(raw):
+        vertices, faces = _read_binary_stl(raw)
+    else:
+        vertices, faces = _read_with_open3d(p)
+    if not np.isfinite(vertices).all():
+        bad = int((~np.isfinite(vertices).all(axis=1)).sum())
+        raise PartError(f"part file {p.name!r}: {bad} vertices are NaN or infinite")
+    if faces.size == 0 or vertices.size == 0:
+        raise PartError(
+            f"part file {p.name!r}: no triangles could be read (not a valid {p.suffix} mesh)"
+        )
+    return vertices, faces
+
+
+def _is_binary_stl(raw: bytes) -> bool:
+    """80-byte header, a uint32 count n and 50 bytes per triangle, exactly."""
+    return len(raw) >= 84 and len(raw) == 84 + 50 * int.from_bytes(raw[80:84], "little")
+
+
+def _read_binary_stl(raw: bytes) -> tuple[F, NDArray[np.int32]]:
+    """Binary STL with its vertices welded (bit-equal coordinates are one vertex), in numpy:
+    open3d's reader takes seconds on 100k triangles."""
+    rec = np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    tri = np.frombuffer(raw, dtype=rec, offset=84)["v"].reshape(-1, 3) + np.float32(0.0)  # -0
+    if not np.isfinite(tri).all():
+        return tri.astype(np.float64), np.arange(len(tri), dtype=np.int32).reshape(-1, 3)
+    bits = tri.view(np.uint32)
+    order = np.lexsort((bits[:, 2], bits[:, 1], bits[:, 0]))
+    sorted_bits = bits[order]
+    new = np.ones(len(order), dtype=bool)
+    new[1:] = (sorted_bits[1:] != sorted_bits[:-1]).any(axis=1)
+    ids = np.cumsum(new) - 1
+    inverse = np.empty(len(order), dtype=np.int64)
+    inverse[order] = ids
+    vertices = tri[order[new]].astype(np.float64)
+    return vertices, inverse.reshape(-1, 3).astype(np.int32)
+
+
+def _read_with_open3d(p: Path) -> tuple[F, NDArray[np.int32]]:
+    """ASCII STL, OBJ and PLY through open3d, duplicated vertices merged."""
     import open3d as o3d
 
     level = o3d.utility.get_verbosity_level()
@@ -175,16 +215,7 @@ def _read_mesh(p: Path, raw: bytes) -> tuple[F, NDArray[np.int32]]:
         mesh.remove_duplicated_vertices()
     finally:
         o3d.utility.set_verbosity_level(level)
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    faces = np.asarray(mesh.triangles, dtype=np.int32)
-    if faces.size == 0 or vertices.size == 0:
-        raise PartError(
-            f"part file {p.name!r}: no triangles could be read (not a valid {p.suffix} mesh)"
-        )
-    if not np.isfinite(vertices).all():
-        bad = int((~np.isfinite(vertices).all(axis=1)).sum())
-        raise PartError(f"part file {p.name!r}: {bad} vertices are NaN or infinite")
-    return vertices, faces
+    return np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.triangles, np.int32)
 
 
 def _check_extent(p: Path, vertices: F, units: str, scale: float) -> None:
@@ -226,10 +257,10 @@ def _edges(faces: NDArray[np.int32]) -> tuple[NDArray[np.int64], NDArray[np.int6
 
 
 def _closed(faces: NDArray[np.int32]) -> bool:
-    """A solid: at most ``OPEN_EDGE_SHARE`` of the edges have one face (a few holes, such as
-    the zero-area faces dropped at load leave, do not make a solid a sheet)."""
+    """A solid: every edge has two faces (judged before zero-area faces are dropped, whose
+    removal opens slits in a closed mesh)."""
     _, counts = _edges(faces)
-    return bool((counts == 1).mean() <= OPEN_EDGE_SHARE)
+    return bool((counts == 2).all())
 
 
 def _signed_volume(vertices: F, faces: NDArray[np.int32]) -> float:

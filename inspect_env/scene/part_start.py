@@ -3,7 +3,7 @@ was refused.
 
 One draw (an explicit function of the config and the env's generator, in this order):
 
-1. the part ~ uniform over the env's parts;
+1. the part ~ uniform over the env's parts, once per episode (refused draws stay on it);
 2. its pose: yaw about the world vertical ~ U(``part_yaw_deg``), then a tilt ~
    U(``part_tilt_deg``) about a horizontal axis of azimuth ~ U(0, 2 pi); the centre of its
    bounds at ``P_NOMINAL_WORLD`` (x, y) + U(-j, j)^2 with j = ``part_jitter_m``, raised so the
@@ -21,7 +21,11 @@ leaves the task's workspace box (shrunk by 5 cm) or comes within 5 cm of the tab
 ``occluded`` the part hides the anchor from the start camera; ``edge`` one of a 5 x 5 grid of
 the perception ROI's rays misses the part (at the start pose or aligned), or, with
 ``part_scan_margin_m`` > 0, the optical axis misses the part at one of 8 points that far from
-the anchor (room for a scanning operator); then in the env ``ik`` no joint solution,
+the anchor (room for a scanning operator); ``feature`` the aligned ROI holds a feature sharper
+than the estimator can follow: a ray's hit normal turns from the anchor's by more than a
+sphere of the perception's ``min_radius_m`` (4 cm) would at that distance, + 2 deg (a weld
+toe, a machined edge: there the normal at the axis is not what a ROI of 5 cm measures);
+then in the env ``ik`` no joint solution,
 ``singular`` a start where the servo already slows down, ``contact`` the arm touches the part.
 """
 
@@ -65,6 +69,7 @@ class Rejection(enum.StrEnum):
     WORKSPACE = "workspace"
     OCCLUDED = "occluded"
     EDGE = "edge"
+    FEATURE = "feature"
     IK = "ik"
     SINGULAR = "singular"
     CONTACT = "contact"
@@ -106,14 +111,20 @@ class PartStartSampler:
     ) -> None:
         self.kinds, self.cfg = list(kinds), config
         self._rays_cam = _roi_rays_cam(intrinsics, perception)
+        self._min_radius_m = perception.min_radius_m
         self._T_base_world = np.asarray(T_base_world, float)
         box = np.asarray(config.workspace_m, float)
         self._box = box + np.array([WORKSPACE_MARGIN_M, -WORKSPACE_MARGIN_M])
         self._cdf = [np.cumsum(k.part.face_areas) / k.part.face_areas.sum() for k in self.kinds]
 
-    def draw(self, rng: np.random.Generator, rejections: Counter) -> Episode | None:
-        """One draw; ``None`` (and one more count in ``rejections``) when refused."""
-        i = int(rng.integers(len(self.kinds)))
+    def choose_part(self, rng: np.random.Generator) -> int:
+        """Draw 1, once per episode: the refused draws that follow stay on this part (so a
+        part with little valid surface is not drawn less often)."""
+        return int(rng.integers(len(self.kinds)))
+
+    def draw(self, rng: np.random.Generator, i: int, rejections: Counter) -> Episode | None:
+        """One draw of draws 2-5 on part ``i``; ``None`` (and one more count in
+        ``rejections``) when refused."""
         kind = self.kinds[i]
         R_wp, p_wp = self._pose(kind, rng)
         a_local, n_local = self._anchor(i, rng)
@@ -182,12 +193,26 @@ class PartStartSampler:
         for R, p in ((R_wc, p_wc), (R_al, p_al)):
             dirs = to_local(self._rays_cam @ R.T)
             origins = np.repeat(to_local(p - p_wp)[None], len(dirs), axis=0)
-            t, _, _ = kind.geometry.cast(origins, dirs)
+            t, tri, bary = kind.geometry.cast(origins, dirs)
             if not np.isfinite(t).all():
                 return Rejection.EDGE
+        hits = origins + t[:, None] * dirs  # the aligned ROI's footprint [part frame]
+        if self._sharp(kind.geometry.normal_at(tri, bary), hits, to_local(anchor - p_wp),
+                       to_local(normal)):  # fmt: skip
+            return Rejection.FEATURE
         if self.cfg.part_scan_margin_m > 0 and not self._scan_room(kind, R_wp, p_wp, R_al, p_al):
             return Rejection.EDGE
         return None
+
+    def _sharp(self, normals: F, hits: F, anchor: F, n_anchor: F) -> bool:
+        """A ROI hit whose normal turns from the anchor's more than a sphere of the estimator's
+        smallest radius would at that distance (+ 2 deg): a feature sharper than the local
+        fit can follow (a weld toe, a machined edge), where the normal at the axis is not
+        what the ROI measures."""
+        rho = np.linalg.norm(hits - anchor, axis=1)
+        limit = np.arcsin(np.clip(rho / self._min_radius_m, 0.0, 1.0)) + math.radians(2.0)
+        cos = np.abs(normals @ n_anchor)  # turned to the viewer: the sign is the winding's
+        return bool((np.arccos(np.clip(cos, -1.0, 1.0)) > limit).any())
 
     def _scan_room(self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F) -> bool:
         """The aligned camera's axis meets the part at 8 offsets of ``part_scan_margin_m``."""
