@@ -45,6 +45,7 @@ from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs import metrics as M
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
+from inspect_env.evaluation.part_cli import add_part_arguments, check_parts, part_overrides
 from inspect_env.evaluation.sweep_store import Appender, open_store
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
@@ -76,6 +77,9 @@ class SweepSpec:
     duration_s: float | None
     policy: str
     perception: str = "pipeline"
+    part: tuple[str, ...] = ()  # --part FILE ... (evaluation.part_cli), with its units, scale
+    part_units: str = "m"
+    part_scale: float = 1.0
 
 
 def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -107,6 +111,9 @@ def job_of(spec: SweepSpec, setting: dict[str, Any]) -> P.EpisodeJob:
             noise = value
         else:
             (controller if p.target == "controller" else env).append((p.key, p.override(value)))
+    if spec.part:
+        env += [("part", spec.part), ("part_scale", spec.part_scale)]
+        env.append(("part_units", spec.part_units))
     return P.EpisodeJob(
         spec.scenario,
         spec.policy,
@@ -343,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="also: resume DIR")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--list", action="store_true", help="print the parameters and exit")
+    add_part_arguments(p)
     add_scale_out_arguments(p)
     return p
 
@@ -353,7 +361,8 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
 
     if not args.param:
         raise ConfigError(f"give at least one --param NAME=SPEC; valid:\n{SP.param_table()}")
-    get_scenario(args.scenario)
+    check_parts(args, [get_scenario(args.scenario)])
+    part = dict(part_overrides(args))
     if args.episodes < 1 or args.samples < 1:
         raise ConfigError(f"--episodes and --samples must be >= 1, got {args.episodes}, "
                           f"{args.samples}")  # fmt: skip
@@ -364,7 +373,8 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     return SweepSpec(args.mode, tuple(args.param), args.samples if args.mode == "random" else 0,
                      args.sample_seed if args.mode == "random" else 0, args.scenario,
                      args.episodes, args.seed, args.noise, args.duration, args.policy,
-                     args.perception)  # fmt: skip
+                     args.perception, part.get("part", ()), args.part_units,
+                     float(args.part_scale))  # fmt: skip
 
 
 def finish(out: Path, spec: SweepSpec, settings: list[dict], done: dict, plots: bool) -> str:

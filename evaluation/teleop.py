@@ -38,6 +38,7 @@ import sys
 from pathlib import Path
 
 from inspect_env.core.errors import InspectEnvError
+from inspect_env.evaluation.part_cli import add_part_arguments, check_parts, part_overrides
 from inspect_env.evaluation.teleop_session import TeleopSession
 
 
@@ -71,6 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE",
         help="print the Table I comparison of a trials file (no window) and exit",
     )
+    add_part_arguments(p)
     return p
 
 
@@ -101,6 +103,7 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.noise not in NOISE_PRESETS:
             raise InspectEnvError(f"--noise {args.noise!r}; valid: {', '.join(NOISE_PRESETS)}")
+        check_parts(args, [])
     except InspectEnvError as exc:
         print(f"inspect-env teleop: error: {exc}", file=sys.stderr)
         return 2
@@ -124,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
             practice=args.practice,
             first_trial=log.next_trial,
             on_record=log.append,
+            env_options=dict(part_overrides(args)),
         )
     except KeyboardInterrupt:  # Ctrl-C while the scene loads: nothing ran, nothing to keep
         print("inspect-env teleop: interrupted", file=sys.stderr)

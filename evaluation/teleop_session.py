@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -117,11 +118,15 @@ class TeleopSession:
         config: TeleopConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_record: Callable[[TrialRecord, list], None] | None = None,
+        env_options: dict[str, Any] | None = None,
     ) -> None:
+        """``env_options``: env options over the human-30 scene's (``--part FILE``: the user's
+        part instead of the flat plane)."""
         from inspect_env.envs.env import InspectSurfaceEnv
 
         self.scenario = get_scenario("human-30")
-        self.env = InspectSurfaceEnv(**self.scenario.env_kwargs(noise, include_depth=False))
+        kwargs = {**self.scenario.env_kwargs(noise, include_depth=False), **(env_options or {})}
+        self.env = InspectSurfaceEnv(**kwargs)
         self.dt_s = self.env.cfg.ctrl_dt_s
         self.assist, self.practice, self.seed = assist, practice, seed
         self.config, self.clock, self.on_record = config or TeleopConfig(), clock, on_record

@@ -185,3 +185,21 @@ def test_error_recomputed_from_mesh_and_recorded_pose_matches_results(ball_mm, t
         errors.append(math.degrees(math.acos(np.clip(-z @ n, -1, 1))))
         assert errors[-1] == pytest.approx(float(row["error_deg"]), abs=0.2)
     assert np.mean(errors[-10:]) == pytest.approx(ep["final_error_deg"], abs=0.2)
+
+
+def test_part_flags_reach_every_command(ball_mm, tmp_path, capsys):
+    from inspect_env.evaluation import harness, sweep
+    from inspect_env.training.train import build_parser, env_kwargs
+
+    assert harness.main(["--scenario", "part", "--out", str(tmp_path / "x")]) == 2
+    assert "needs your part: add --part FILE" in capsys.readouterr().err
+    bad = ["--scenario", "part", "--part", str(ball_mm), "--out", str(tmp_path / "y")]
+    assert harness.main(bad) == 2  # 240 m across in metres
+    assert "--part-units mm" in capsys.readouterr().err
+    flags = ["--part", str(ball_mm), "--part-units", "mm", "--part-scale", "0.5"]
+    kw = env_kwargs(build_parser().parse_args(flags), training=True)
+    assert kw["part"] == (str(ball_mm),) and kw["part_units"] == "mm" and kw["part_scale"] == 0.5
+    args = sweep.build_parser().parse_args(["--param", "theta_max_deg=20,40", "--scenario",
+                                            "part", *flags])  # fmt: skip
+    env = dict(sweep.job_of(sweep._spec(args), {}).env)
+    assert env == {"part": (str(ball_mm),), "part_units": "mm", "part_scale": 0.5}

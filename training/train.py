@@ -55,6 +55,7 @@ from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
+from inspect_env.evaluation.part_cli import add_part_arguments, part_overrides
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.training.policies import (
     LoadedModel,
@@ -95,6 +96,7 @@ def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
         kw["reward"] = from_mapping(RewardWeights, args.reward)
     if training:
         kw["perception_model"] = args.perception
+    kw.update(part_overrides(args))  # --part FILE: train on the user's part
     return kw
 
 
@@ -318,6 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add = p.add_argument
     add("--config", type=Path, help="JSON file of these options (flags override it)")
+    add_part_arguments(p)
     add("--algo", choices=("sac", "ppo"), default="sac", help="RL algorithm")
     add("--timesteps", type=int, default=45_000, help="env steps in all (default 45000)")
     add("--n-envs", type=int, default=2, help="parallel training envs")
