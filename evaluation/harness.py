@@ -128,7 +128,13 @@ def run_episode(
     and its trace. The serial loop below and the parallel workers
     (:mod:`inspect_env.evaluation.parallel`) both call this."""
     trace, info0 = rollout(env, policy, seed, n_steps)
-    return episode_record(trace, info0, seed, scenario, env.cfg.ctrl_dt_s, reference), trace
+    record = episode_record(trace, info0, seed, scenario, env.cfg.ctrl_dt_s, reference)
+    if scenario.coverage_incidence_deg is not None and "part" in info0:
+        from inspect_env.evaluation.part_coverage import episode_coverage
+
+        record.update(episode_coverage(trace, info0, env.intrinsics, env.cfg.ctrl_dt_s,
+                                       scenario.coverage_incidence_deg))  # fmt: skip
+    return record, trace
 
 
 # --- one scenario ------------------------------------------------------------------------------

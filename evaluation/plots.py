@@ -178,4 +178,18 @@ def write_all(out: Path, done: dict[str, tuple[Scenario, dict, list[EpisodeTrace
             paths.append(distributions(name, results, out / name / "distributions.png"))
         if sc.human_baseline:
             paths.append(convergence_vs_human(results, out / "convergence_vs_human.png"))
+        if sc.coverage_incidence_deg is not None:
+            paths += _coverage_picture(out / name, sc, results, traces)
     return paths
+
+
+def _coverage_picture(folder: Path, sc: Scenario, results: dict, traces: list) -> list[Path]:
+    """The part coloured by best incidence (``evaluation.part_coverage``), if it ran on one."""
+    from inspect_env.core.intrinsics import Intrinsics
+    from inspect_env.envs.config import EnvConfig
+    from inspect_env.evaluation.part_coverage import scenario_picture
+
+    resolution = results["env"]["options"].get("resolution", EnvConfig.resolution)
+    path = scenario_picture(folder, results["episodes"], traces, Intrinsics.d405(*resolution),
+                            results["env"]["ctrl_dt_s"], sc.coverage_incidence_deg)  # fmt: skip
+    return [] if path is None else [path]

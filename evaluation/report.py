@@ -487,11 +487,19 @@ def build_report(
     lines += ["", "## Success and failures", ""]
     for name, r in results.items():
         lines += failures_section(name, r)
-        if r["scenario"] == "scan":
+        if r["scenario"] in ("scan", "part-scan"):
             lines.append(
-                f"  - scan: mean error while tracking (after the initial convergence) "
+                f"  - {r['scenario']}: mean error while tracking (after the initial convergence) "
                 f"{_s(r['summary'], 'tracking_error_deg', 'mean'):.2f} deg, median "
                 f"{_s(r['summary'], 'tracking_error_deg', 'median'):.2f} deg"
+            )
+        if "coverage_in_spec" in r["summary"]:
+            limit = r["episodes"][0].get("coverage_incidence_limit_deg", math.nan)
+            lines.append(
+                f"  - {r['scenario']}: coverage in spec (incidence <= {limit:g} deg) mean "
+                f"{100 * _s(r['summary'], 'coverage_in_spec', 'mean'):.1f} % of the "
+                f"camera-facing surface, "
+                f"{100 * _s(r['summary'], 'coverage_per_min', 'mean'):.1f} % per minute"
             )
     return "\n".join(lines + tail) + "\n"
 

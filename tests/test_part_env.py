@@ -203,3 +203,18 @@ def test_part_flags_reach_every_command(ball_mm, tmp_path, capsys):
                                             "part", *flags])  # fmt: skip
     env = dict(sweep.job_of(sweep._spec(args), {}).env)
     assert env == {"part": (str(ball_mm),), "part_units": "mm", "part_scale": 0.5}
+
+
+def test_part_scan_records_coverage_and_draws_its_map(ball_mm, tmp_path):
+    from inspect_env.evaluation import harness
+
+    out = tmp_path / "scan"
+    argv = ["--scenario", "part-scan", "--part", str(ball_mm), "--part-units", "mm"]
+    argv += ["--episodes", "1", "--duration", "2", "--workers", "1", "--out", str(out)]
+    assert harness.main(argv) == 0
+    (ep,) = json.loads((out / "part-scan" / "results.json").read_text())["episodes"]
+    assert 0.0 < ep["coverage_in_spec"] <= ep["coverage_seen"] <= 1.0
+    assert ep["coverage_per_min"] == pytest.approx(ep["coverage_in_spec"] * 60 / 2.0, rel=0.05)
+    assert ep["coverage_incidence_limit_deg"] == 30.0
+    assert (out / "part-scan" / "coverage.png").read_bytes()[:4] == b"\x89PNG"
+    assert "coverage in spec" in (out / "report.md").read_text()

@@ -297,6 +297,8 @@ SUMMARY_KEYS = (
     "operator_tracking_mps",
     "rms_vs_1dof_deg",
     "convergence_rel_diff_1dof",
+    "coverage_in_spec",  # part scans (evaluation.part_coverage); summarised where recorded
+    "coverage_per_min",
 )
 
 

@@ -21,7 +21,8 @@ scan-r<R>    ``scan`` over convex and concave cylinders and spheres of radius R 
 part         your part (``--part FILE``, a mesh): static alignment from 5-45 deg at     30
              a random point of it, error terms on, 15 s (``randomised`` on a part)
 part-scan    a scanning operator (0.02 m/s, 2.5 s legs: a 5 cm raster) over your       30
-             part, 5-20 deg start, starts with 5 cm of part around them, 20 s
+             part, 5-20 deg start, starts with 5 cm of part around them, 20 s; also
+             judged on coverage in spec (incidence <= 30 deg, ``scene.coverage``)
 ============ ====================================================================== ========
 
 The part scenarios need ``--part FILE`` (``needs_part``); the raster of part-scan is shorter
@@ -74,6 +75,8 @@ class Scenario:
         success_error_deg: the success threshold on that error [deg].
         human_baseline: compare the convergence times with the paper's ten human trials.
         needs_part: runs on a part given by the user (``env_options["part"]``, ``--part``).
+        coverage_incidence_deg: on a part, record each episode's coverage in spec at this
+            incidence limit [deg] (``inspect_env.evaluation.part_coverage``); None: none.
     """
 
     name: str
@@ -88,6 +91,7 @@ class Scenario:
     success_error_deg: float = 1.0
     human_baseline: bool = False
     needs_part: bool = False
+    coverage_incidence_deg: float | None = None
 
     def env_kwargs(self, noise: str, include_depth: bool) -> dict[str, Any]:
         """Keyword arguments of ``InspectSurfaceEnv`` for this scenario."""
@@ -160,7 +164,8 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
         "part-scan", "scanning operator (0.02 m/s, 5 cm raster) over your part, 5-20 deg start",
         "randomised", _frozen(initial_error_deg=(5.0, 20.0), part_scan_margin_m=PART_SCAN_LEG_M,
                               operator=_frozen(kind="scan", speed_mps=0.02, leg_s=2.5)),
-        _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True),
+        _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True,
+        coverage_incidence_deg=30.0),
 })  # fmt: skip
 
 DEFAULT_SCENARIOS: tuple[str, ...] = ("paper-15", "paper-40", "human-30", "randomised")
