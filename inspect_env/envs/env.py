@@ -165,6 +165,8 @@ class InspectSurfaceEnv(gym.Env):
                 self.sim.T_base_world,
             )  # fmt: skip
             self._clearance = ArmClearance(self.model, self.scene.mocap_id)
+            body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, C.SURFACE_BODY)
+            self.sensor.cast_mesh_apart(self._part_hits, body)
 
     # --- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -224,6 +226,16 @@ class InspectSurfaceEnv(gym.Env):
             f"{describe(rejections)}); scale the part (part_scale), widen part_tilt_deg or "
             "narrow initial_error_deg"
         )
+
+    def _part_hits(self, data: mujoco.MjData, origin: NDArray, dirs: NDArray) -> NDArray:
+        """Distances [m] along world rays from ``origin`` to this episode's part (inf: miss)."""
+        kind = self._active_part
+        if kind is None:
+            return np.full(len(dirs), np.inf)
+        R_ws = quat_to_matrix(data.mocap_quat[self.scene.mocap_id])
+        o = (origin - data.mocap_pos[self.scene.mocap_id]) @ R_ws
+        t, _, _ = kind.geometry.cast(np.broadcast_to(o, dirs.shape), dirs @ R_ws)
+        return t
 
     def _part_info(self, rejections: Counter) -> dict[str, Any]:
         """What a reset tells about the part: its record, its pose, the refused draws."""

@@ -29,6 +29,7 @@ from __future__ import annotations
 import hashlib
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +88,7 @@ class Part:
     def n_triangles(self) -> int:
         return int(self.faces.shape[0])
 
-    @property
+    @cached_property
     def bounds_m(self) -> tuple[F, F]:
         """Axis-aligned bounds (lo, hi) [m] in the part frame."""
         return self.vertices.min(axis=0), self.vertices.max(axis=0)

@@ -81,13 +81,19 @@ class ArmClearance:
 
     def clearance_m(self, data: mujoco.MjData, geometry: PartGeometry) -> float:
         """Smallest distance [m] between the part's triangles and the arm's inner spheres
-        (< 0: touching)."""
+        (< 0: touching); spheres clear of the part's bounding box are not queried, and when
+        all are, the box's distance is returned (a lower bound, > 0)."""
         xpos = data.geom_xpos[self._geom]
         xmat = data.geom_xmat[self._geom].reshape(-1, 3, 3)
         p_world = xpos + np.einsum("nij,nj->ni", xmat, self._centres)
         R_ws = quat_to_matrix(data.mocap_quat[self.mocap_id])
         p_local = (p_world - data.mocap_pos[self.mocap_id]) @ R_ws
-        return float(np.min(geometry.distance(p_local) - self._radii))
+        lo, hi = geometry.part.bounds_m  # a lower bound of the distance: the part's box
+        gap = np.linalg.norm(np.maximum(np.maximum(lo - p_local, p_local - hi), 0.0), axis=1)
+        near = gap < self._radii
+        if not near.any():  # every sphere clear of the box: no query
+            return float(np.min(gap - self._radii))
+        return float(np.min(geometry.distance(p_local[near]) - self._radii[near]))
 
     def touching(self, data: mujoco.MjData, geometry: PartGeometry) -> bool:
         return self.clearance_m(data, geometry) < 0.0

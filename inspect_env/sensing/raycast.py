@@ -10,6 +10,8 @@ Only geom group 0 (table and surface) is hit.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -61,6 +63,11 @@ class RoiRaycaster:
         self._group = np.zeros(6, dtype=np.uint8)
         self._group[0] = 1
         self._max_range = max_range_m
+        # A mesh cast here instead of by MuJoCo (a part: exact and several times faster through
+        # open3d's BVH): ``mesh_caster(data, origin, dirs) -> distances (inf: miss)`` [world],
+        # with ``exclude_body`` (its body) left out of MuJoCo's cast. None: MuJoCo casts all.
+        self.mesh_caster: Callable[[mujoco.MjData, NDArray, NDArray], NDArray] | None = None
+        self.exclude_body = -1
 
     def capture(self, data: mujoco.MjData, site_camera: int) -> NDArray[np.float32]:
         """Depth crop ``(h, w)`` [m] seen from the optical-frame site ``site_camera``."""
@@ -73,12 +80,18 @@ class RoiRaycaster:
             vec,
             self._group,
             1,
-            -1,
+            self.exclude_body,
             self._gid,
             self._dist,
             None,
             self._n,
             self._max_range,
         )
-        z = np.where(self._dist >= 0, self._dist / self._norm, 0.0)
+        dist = self._dist
+        if self.mesh_caster is not None:
+            mesh = self.mesh_caster(data, data.site_xpos[site_camera], vec.reshape(-1, 3))
+            dist = np.where(dist >= 0, dist, np.inf)
+            dist = np.minimum(dist, mesh)
+            dist = np.where(dist <= self._max_range, dist, -1.0)
+        z = np.where(dist >= 0, dist / self._norm, 0.0)
         return z.reshape(self._shape).astype(np.float32)

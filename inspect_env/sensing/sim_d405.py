@@ -146,6 +146,12 @@ class SimD405:
             self._renderer = DepthRenderer(self.model, self.intrinsics, hidden_groups=(ARM_GROUP,))
         return self._renderer.render(data)
 
+    def cast_mesh_apart(self, caster: Any, body_id: int) -> None:
+        """Let ``caster`` ray-cast a mesh of body ``body_id`` for the ROI (``RoiRaycaster``'s
+        ``mesh_caster``); a no-op for the other sources (MuJoCo draws and casts it)."""
+        if self._raycaster is not None:
+            self._raycaster.mesh_caster, self._raycaster.exclude_body = caster, body_id
+
     def upload_hfield(self, hfield_id: int) -> None:
         """Re-upload a changed height field to the GL context, if one exists."""
         context = getattr(getattr(self._renderer, "_renderer", None), "_mjr_context", None)
