@@ -346,7 +346,7 @@ def eval_main(
                 args.duration,
                 args.estimator,
                 args.perception,
-                env=part_overrides(args),
+                env=part_overrides(args, sc),
                 reference=reference,
             ),
             args.episodes or sc.default_episodes,

@@ -1,7 +1,8 @@
 """``--part FILE`` (repeatable), ``--part-units``, ``--part-scale``: the commands that run
 episodes put the user's part into their env options here, one way for all of them.
 
-A part given replaces the surface of every scenario run (the ``part`` scenarios need one).
+A part given replaces the surface of every scenario run; without one, the ``part`` scenarios
+run on the parts shipped in ``models/parts/`` (``models/generate_parts.py``).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from types import MappingProxyType
 from typing import Any
 
 from inspect_env.core.errors import ConfigError
-from inspect_env.scene.part import PART_UNITS, load_part
+from inspect_env.scene.part import PART_SUFFIXES, PART_UNITS, load_part
 from inspect_env.scene.scenarios import Scenario
 
 
@@ -26,8 +27,9 @@ def add_part_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="FILE",
         help="inspect your own part: a mesh file (STL binary or ASCII, OBJ, PLY); give it more "
-        "than once to draw one per episode. Needed by the part and part-scan scenarios; it "
-        "replaces the surface of any other scenario run",
+        "than once to draw one per episode. The part and part-scan scenarios run on it (without "
+        "it: on the shipped parts, models/parts/); it replaces the surface of any other "
+        "scenario run",
     )
     p.add_argument(
         "--part-units",
@@ -44,38 +46,54 @@ def add_part_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
-def part_overrides(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
-    """The env options the flags set, as ``(name, value)`` pairs (hashable: ``EpisodeJob.env``);
-    empty without ``--part``."""
-    if not getattr(args, "part", None):
+def shipped_parts() -> tuple[str, ...]:
+    """The parts shipped in ``inspect_env.models`` (``models/generate_parts.py``), sorted."""
+    import inspect_env.models as models
+
+    folder = Path(models.__file__).with_name("parts")
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in PART_SUFFIXES)
+    return tuple(str(p) for p in files)
+
+
+def part_overrides(
+    args: argparse.Namespace, scenario: Scenario | None = None
+) -> tuple[tuple[str, Any], ...]:
+    """The env options the flags set, as ``(name, value)`` pairs (hashable: ``EpisodeJob.env``):
+    ``--part`` for any scenario; without it, a part scenario runs on the shipped parts (in
+    metres, times ``--part-scale``); otherwise none."""
+    given = bool(getattr(args, "part", None))
+    if given:
+        files = tuple(str(Path(f).expanduser().resolve()) for f in dict.fromkeys(args.part))
+    elif scenario is not None and scenario.needs_part:
+        files = shipped_parts()
+        if not files:
+            raise ConfigError(
+                f"scenario {scenario.name} needs a part: add --part FILE (an STL, OBJ or PLY)"
+            )
+    else:
         return ()
-    files = tuple(str(Path(f).expanduser().resolve()) for f in dict.fromkeys(args.part))
-    return (
-        ("part", files),
-        ("part_scale", float(args.part_scale)),
-        ("part_units", args.part_units),
-    )
+    units = args.part_units if given else "m"
+    return (("part", files), ("part_scale", float(args.part_scale)), ("part_units", units))
 
 
 def check_parts(args: argparse.Namespace, scenarios: Sequence[Scenario]) -> None:
-    """Refuse, before anything runs: a part scenario without ``--part``; a part file that does
-    not load (``PartError`` names the problem)."""
-    overrides = dict(part_overrides(args))
-    needing = [sc.name for sc in scenarios if sc.needs_part]
-    if needing and not overrides:
-        raise ConfigError(
-            f"scenario {', '.join(needing)} needs your part: add --part FILE (an STL, OBJ or PLY)"
-        )
-    for path in overrides.get("part", ()):
-        load_part(path, overrides["part_units"], overrides["part_scale"])
+    """Refuse, before anything runs, a part file that does not load (``PartError`` names the
+    problem), or a part scenario with no part to run on."""
+    checked: set[tuple[str, str, float]] = set()
+    for sc in [*scenarios, None]:
+        overrides = dict(part_overrides(args, sc))
+        for path in overrides.get("part", ()):
+            key = (path, overrides["part_units"], overrides["part_scale"])
+            if key not in checked:
+                load_part(*key)
+                checked.add(key)
 
 
 def with_parts(scenarios: Sequence[Scenario], args: argparse.Namespace) -> list[Scenario]:
-    """``scenarios`` with the part flags merged into their env options."""
-    extra = dict(part_overrides(args))
-    if not extra:
-        return list(scenarios)
-    return [
-        dataclasses.replace(sc, env_options=MappingProxyType({**sc.env_options, **extra}))
-        for sc in scenarios
-    ]
+    """``scenarios`` with the part flags (or the shipped parts) merged into their options."""
+    out = []
+    for sc in scenarios:
+        extra = dict(part_overrides(args, sc))
+        options = MappingProxyType({**sc.env_options, **extra})
+        out.append(dataclasses.replace(sc, env_options=options) if extra else sc)
+    return out

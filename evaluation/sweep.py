@@ -362,7 +362,7 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     if not args.param:
         raise ConfigError(f"give at least one --param NAME=SPEC; valid:\n{SP.param_table()}")
     check_parts(args, [get_scenario(args.scenario)])
-    part = dict(part_overrides(args))
+    part = dict(part_overrides(args, get_scenario(args.scenario)))
     if args.episodes < 1 or args.samples < 1:
         raise ConfigError(f"--episodes and --samples must be >= 1, got {args.episodes}, "
                           f"{args.samples}")  # fmt: skip
@@ -373,7 +373,7 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     return SweepSpec(args.mode, tuple(args.param), args.samples if args.mode == "random" else 0,
                      args.sample_seed if args.mode == "random" else 0, args.scenario,
                      args.episodes, args.seed, args.noise, args.duration, args.policy,
-                     args.perception, part.get("part", ()), args.part_units,
+                     args.perception, part.get("part", ()), part.get("part_units", "m"),
                      float(args.part_scale))  # fmt: skip
 
 

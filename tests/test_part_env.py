@@ -191,8 +191,6 @@ def test_part_flags_reach_every_command(ball_mm, tmp_path, capsys):
     from inspect_env.evaluation import harness, sweep
     from inspect_env.training.train import build_parser, env_kwargs
 
-    assert harness.main(["--scenario", "part", "--out", str(tmp_path / "x")]) == 2
-    assert "needs your part: add --part FILE" in capsys.readouterr().err
     bad = ["--scenario", "part", "--part", str(ball_mm), "--out", str(tmp_path / "y")]
     assert harness.main(bad) == 2  # 240 m across in metres
     assert "--part-units mm" in capsys.readouterr().err
@@ -203,6 +201,14 @@ def test_part_flags_reach_every_command(ball_mm, tmp_path, capsys):
                                             "part", *flags])  # fmt: skip
     env = dict(sweep.job_of(sweep._spec(args), {}).env)
     assert env == {"part": (str(ball_mm),), "part_units": "mm", "part_scale": 0.5}
+    # no --part: the part scenarios run on the shipped parts, the others on their own surfaces
+    from inspect_env.evaluation.part_cli import shipped_parts, with_parts
+    from inspect_env.scene.scenarios import get_scenario
+
+    args = harness.build_parser().parse_args([])
+    part, randomised = with_parts([get_scenario("part"), get_scenario("randomised")], args)
+    assert part.env_options["part"] == shipped_parts() and len(shipped_parts()) == 4
+    assert "part" not in randomised.env_options
 
 
 def test_part_scan_records_coverage_and_draws_its_map(ball_mm, tmp_path):
