@@ -6,7 +6,8 @@ camera poses (``EpisodeTrace.pose_world_cam``) are taken into the part's frame
 D405's full frame, within its depth range, front-facing, unoccluded, at an incidence under the
 limit (30 deg by default: stereo matching and lateral sampling within about 15 % of head-on,
 see ``scene.coverage``). The eligible faces are the camera-facing skin
-(``camera_facing_faces`` with the world's up in the part's frame). The record gains
+(``camera_facing_faces`` with the world's up in the part's frame), faces split to 1 cm edges
+first (``subdivide``: a coarse CAD facet would count whole or not at all). The record gains
 ``coverage_in_spec`` (area fraction), ``coverage_seen`` and ``coverage_per_min``.
 
 Per scenario: ``coverage.png`` in its folder, the part coloured by the best incidence each face
@@ -30,15 +31,27 @@ from inspect_env.scene.coverage import (
     camera_facing_faces,
     coverage_picture,
     scan_coverage,
+    subdivide,
 )
 from inspect_env.scene.part import Part, load_part
 
 F = NDArray[np.float64]
 
 
+COVERAGE_EDGE_M = 0.01  # faces are split to this edge length for the map (a 1 cm resolution)
+
+
 @lru_cache(maxsize=8)
 def _part(path: str, units: str, scale: float, normals: str) -> Part:
     return load_part(path, units, scale, normals)
+
+
+@lru_cache(maxsize=8)
+def _mesh(part: Part) -> tuple[F, NDArray[np.int64]]:
+    """The part's mesh for coverage: coarse faces split to ``COVERAGE_EDGE_M`` (coverage judges
+    a face whole, at its centroid)."""
+    v, f, _ = subdivide(part.vertices, part.faces, COVERAGE_EDGE_M)
+    return v, f
 
 
 def part_of(record: dict[str, Any]) -> Part:
@@ -63,11 +76,12 @@ def episode_scan(
     incidence_deg: float,
 ) -> ScanCoverage:  # fmt: skip
     """The coverage of one episode's camera path over ``part`` (module docstring)."""
+    v, f = _mesh(part)
     up_part = T_world_part[:3, :3].T @ np.array([0.0, 0.0, 1.0])
-    eligible = camera_facing_faces(part.vertices, part.faces, up=tuple(up_part))
+    eligible = camera_facing_faces(v, f, up=tuple(up_part))
     poses = poses_in_part(pose_world_cam, T_world_part)
     spec = CoverageSpec(incidence_limit_deg=incidence_deg)
-    return scan_coverage(part.vertices, part.faces, poses, intrinsics, dt_s, spec, eligible)
+    return scan_coverage(v, f, poses, intrinsics, dt_s, spec, eligible)
 
 
 def episode_coverage(
@@ -91,9 +105,9 @@ def episode_coverage(
 def scenario_picture(
     folder: Path, records: list[dict], traces: list[Any], intrinsics: Intrinsics, dt_s: float,
     incidence_deg: float,
-) -> Path | None:  # fmt: skip
-    """``folder/coverage.png``: each part of the run coloured by the best incidence over its
-    episodes (one panel per part); None when no episode ran on a part."""
+) -> list[Path]:  # fmt: skip
+    """``folder/coverage.png`` (``coverage_<part>.png`` each when the run drew several parts):
+    the part coloured by the best incidence over its episodes; [] when none ran on a part."""
     by_part: dict[str, list[ScanCoverage]] = {}
     parts: dict[str, Part] = {}
     for rec, trace in zip(records, traces, strict=True):
@@ -113,7 +127,7 @@ def scenario_picture(
             )  # fmt: skip
         )
     if not by_part:
-        return None
+        return []
     panels = {}
     for key, scans in by_part.items():
         best = np.fmin.reduce([s.best_incidence_deg for s in scans])
@@ -122,19 +136,15 @@ def scenario_picture(
             best, eligible, scans[0].face_area_m2, float(incidence_deg),
             sum(s.duration_s for s in scans), sum(s.poses_used for s in scans),
         )  # fmt: skip
-    first = parts[next(iter(by_part))]
+    first = _mesh(parts[next(iter(by_part))])
     if len(panels) > 1:  # one picture per part: their meshes differ
         paths = [
             coverage_picture(
-                parts[k].vertices,
-                parts[k].faces,
-                {label: scan},
-                folder / f"coverage_{Path(k).stem}.png",
+                *_mesh(parts[k]), {label: scan}, folder / f"coverage_{Path(k).stem}.png"
             )  # fmt: skip
             for (k, (label, scan)) in zip(by_part, panels.items(), strict=True)
         ]
-        return paths[0]
+        return paths
     ((label, scan),) = panels.items()
     title = f"best incidence per face (in spec: <= {incidence_deg:g} deg)"
-    return coverage_picture(first.vertices, first.faces, {label: scan}, folder / "coverage.png",
-                            title=title)  # fmt: skip
+    return [coverage_picture(*first, {label: scan}, folder / "coverage.png", title=title)]

@@ -190,6 +190,5 @@ def _coverage_picture(folder: Path, sc: Scenario, results: dict, traces: list) -
     from inspect_env.evaluation.part_coverage import scenario_picture
 
     resolution = results["env"]["options"].get("resolution", EnvConfig.resolution)
-    path = scenario_picture(folder, results["episodes"], traces, Intrinsics.d405(*resolution),
+    return scenario_picture(folder, results["episodes"], traces, Intrinsics.d405(*resolution),
                             results["env"]["ctrl_dt_s"], sc.coverage_incidence_deg)  # fmt: skip
-    return [] if path is None else [path]
