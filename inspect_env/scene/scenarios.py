@@ -20,14 +20,15 @@ scan-r<R>    ``scan`` over convex and concave cylinders and spheres of radius R 
              (0.05, 0.1, 0.2, 0.5 m: the curvature sweep)
 part         your part (``--part FILE``, a mesh): static alignment from 5-45 deg at     30
              a random point of it, error terms on, 15 s (``randomised`` on a part)
-part-scan    a scanning operator (0.02 m/s, 2.5 s legs: a 5 cm raster) over your       30
-             part, 5-20 deg start, starts with 5 cm of part around them, 20 s; also
+part-scan    a scanning operator (0.02 m/s, 1.5 s legs: a 3 cm raster) over your       30
+             part, 5-20 deg start, starts with 3 cm of part around them, 20 s; also
              judged on coverage in spec (incidence <= 30 deg, ``scene.coverage``)
 ============ ====================================================================== ========
 
-The part scenarios need ``--part FILE`` (``needs_part``); the raster of part-scan is shorter
-than scan's 8 cm so that it stays on parts of 15-30 cm, and its starts keep 5 cm of part
-around them (``part_scan_margin_m``).
+The part scenarios run on ``--part FILE`` (``needs_part``; without it, on the parts shipped in
+``models/parts/``); the raster of part-scan is shorter than scan's 8 cm so that it stays on
+parts 7-30 cm across (a blade's chord), and its starts keep 3 cm of part around them in every
+direction (``part_scan_margin_m``; the operator's direction is drawn after the start).
 
 Episode counts: the paper-* and human-30 scenes are one flat plane with one start angle; the
 seed changes only the tilt axis azimuth and the camera's error draws, so a few episodes show
@@ -112,7 +113,7 @@ def _frozen(**kw: Any) -> Mapping[str, Any]:
 CURVED_KINDS = ("cyl_convex", "cyl_concave", "sphere", "freeform")
 RADIUS_KINDS = ("cyl_convex", "cyl_concave", "sphere")
 SWEEP_RADII_M = (0.05, 0.1, 0.2, 0.5)
-PART_SCAN_LEG_M = 0.05  # part-scan's raster leg (0.02 m/s for 2.5 s), kept on the part
+PART_SCAN_LEG_M = 0.03  # part-scan's raster leg (0.02 m/s for 1.5 s), kept on the part
 SWEEP_SPEEDS_MPS = {"scan": 0.02, "scan-slow": 0.01, "scan-fast": 0.05}
 
 
@@ -161,9 +162,9 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
         "part", "your part (--part FILE): 5-45 deg start at a random point, error terms on",
         "randomised", _frozen(), _frozen(), 15.0, 30, needs_part=True),
     "part-scan": Scenario(
-        "part-scan", "scanning operator (0.02 m/s, 5 cm raster) over your part, 5-20 deg start",
+        "part-scan", "scanning operator (0.02 m/s, 3 cm raster) over your part, 5-20 deg start",
         "randomised", _frozen(initial_error_deg=(5.0, 20.0), part_scan_margin_m=PART_SCAN_LEG_M,
-                              operator=_frozen(kind="scan", speed_mps=0.02, leg_s=2.5)),
+                              operator=_frozen(kind="scan", speed_mps=0.02, leg_s=1.5)),
         _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True,
         coverage_incidence_deg=30.0),
 })  # fmt: skip
