@@ -224,3 +224,19 @@ def test_part_scan_records_coverage_and_draws_its_map(ball_mm, tmp_path):
     assert ep["coverage_incidence_limit_deg"] == 30.0
     assert (out / "part-scan" / "coverage.png").read_bytes()[:4] == b"\x89PNG"
     assert "coverage in spec" in (out / "report.md").read_text()
+
+
+def test_start_sampler_refuses_features_sharper_than_the_estimator_follows(ball_mm):
+    env = gym.make("InspectSurfaceLite-v0", part=str(ball_mm), part_units="mm").unwrapped
+    sampler = env._part_sampler
+    n0 = np.array([0.0, 0.0, 1.0])
+
+    def turned(deg):
+        a = math.radians(deg)
+        return np.array([[math.sin(a), 0.0, math.cos(a)]])
+
+    hit = np.array([[0.01, 0.0, 0.0]])  # 1 cm from the anchor: a 4 cm sphere turns 14.5 deg
+    assert sampler._sharp(turned(45.0), hit, np.zeros(3), n0)  # a weld toe
+    assert not sampler._sharp(turned(12.0), hit, np.zeros(3), n0)  # a mild character line
+    assert not sampler._sharp(turned(25.0), 2 * hit, np.zeros(3), n0)  # a 5 cm radius
+    env.close()
