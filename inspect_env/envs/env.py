@@ -19,6 +19,11 @@ frames old (1 by default).
 ``info`` carries ground truth: ``error_deg`` (true angle between the optical axis and -n at the
 optical-axis hit point; NaN if the axis misses the surface), ``n_true_cam``, ``surface_kind``,
 ``surface_params``, ``reward_terms``, speeds, the termination reason.
+
+A part (option ``part=FILE``, a mesh; ``docs/parts.md``) replaces the analytic kinds: its start
+is drawn by ``scene.part_start`` (the reset's info adds ``part``, ``T_world_part`` and
+``start_rejections``) and the arm-part contact is a clearance test against its triangles
+(``scene.part_contact``), not MuJoCo's convex hull.
 """
 
 from __future__ import annotations

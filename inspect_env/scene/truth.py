@@ -4,7 +4,9 @@ twin. Never part of an observation (a real robot does not have it).
 The true camera is the MuJoCo ``camera`` site (with the episode's mount error), not the
 servo's nominal TCP. Its optical axis (``+z`` of the ``cam`` frame) is cast against geom
 group 0 (table and surface, never the arm); a hit on the inspected surface gives the distance
-along the axis and the analytic outward normal there (``scene.surfaces.normal_local``).
+along the axis and the outward normal there as that ray sees it (``scene.surfaces.normal_seen``:
+the analytic normal of the primitive kinds; on a mesh part, the interpolated normal of the
+triangle the ray hits, ``scene.part_surface``).
 """
 
 from __future__ import annotations
