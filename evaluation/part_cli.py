@@ -15,7 +15,7 @@ from types import MappingProxyType
 from typing import Any
 
 from inspect_env.core.errors import ConfigError
-from inspect_env.scene.part import PART_SUFFIXES, PART_UNITS, load_part
+from inspect_env.scene.part import PART_UNITS, load_part, shipped_parts
 from inspect_env.scene.scenarios import Scenario
 
 
@@ -44,15 +44,6 @@ def add_part_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="scale the part by S on top of its units (default 1)",
     )
-
-
-def shipped_parts() -> tuple[str, ...]:
-    """The parts shipped in ``inspect_env.models`` (``models/generate_parts.py``), sorted."""
-    import inspect_env.models as models
-
-    folder = Path(models.__file__).with_name("parts")
-    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in PART_SUFFIXES)
-    return tuple(str(p) for p in files)
 
 
 def part_overrides(

@@ -240,3 +240,23 @@ def test_start_sampler_refuses_features_sharper_than_the_estimator_follows(ball_
     assert not sampler._sharp(turned(12.0), hit, np.zeros(3), n0)  # a mild character line
     assert not sampler._sharp(turned(25.0), 2 * hit, np.zeros(3), n0)  # a 5 cm radius
     env.close()
+
+
+def test_the_twin_rehearses_on_the_same_part(ball_mm):
+    from inspect_env.cli.real import _twin_parser, _twin_scene
+    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, TwinSceneConfig, twin_serial
+
+    args = _twin_parser().parse_args(["--scenario", "part", "--part", str(ball_mm),
+                                      "--part-units", "mm"])  # fmt: skip
+    scene = _twin_scene(args)
+    assert scene.part == (str(ball_mm),) and scene.part_units == "mm"
+    assert twin_serial(scene) != twin_serial(TwinSceneConfig("part", 0))  # the part is in it
+    assert twin_serial(TwinSceneConfig("human-30", 0)) == twin_serial(TwinSceneConfig())
+    backend = MujocoTwinBackend(scene)
+    assert backend.env.episode.surface.kind.startswith("part:ball@")
+    assert not backend._touches_surface()
+    mocap = backend.env.scene.mocap_id
+    cam = backend.env.sim.idx.site_camera
+    backend.sim.data.mocap_pos[mocap] = backend.sim.data.site_xpos[cam] - [0, 0, 0.1]
+    mujoco.mj_forward(backend.env.model, backend.sim.data)  # the ball through the camera
+    assert backend._touches_surface()

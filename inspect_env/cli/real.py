@@ -29,11 +29,13 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.task import TASK
+from inspect_env.evaluation.part_cli import add_part_arguments
 from inspect_env.real.outcome import EXIT_REFUSED, BridgeResult
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
@@ -118,6 +120,7 @@ def _bridge_parser() -> argparse.ArgumentParser:
         help="the D405 over USB, or the twin's rendered scene (give the twin's --scenario/--seed)",
     )
     p.add_argument("--scenario", default="human-30", help="twin camera: the twin's scenario")
+    add_part_arguments(p)  # twin camera: the twin's part
     p.add_argument("--seed", type=int, default=0, help="twin camera: the twin's seed")
     p.add_argument(
         "--fps", type=int, default=30, choices=[30, 60, 90], help="camera and control rate [Hz]"
@@ -168,11 +171,10 @@ def _bridge_parser() -> argparse.ArgumentParser:
 def _camera(args: argparse.Namespace, arm: Any) -> Any:
     from inspect_env.real.camera import RealSenseCamera, RealSenseConfig
     from inspect_env.twin.camera import TwinCamera
-    from inspect_env.twin.mujoco_backend import TwinSceneConfig
 
     if args.camera == "realsense":
         return RealSenseCamera(RealSenseConfig(fps=args.fps)).start()
-    cam = TwinCamera(TwinSceneConfig(args.scenario, args.seed), lambda: arm.read().q, args.fps)
+    cam = TwinCamera(_twin_scene(args), lambda: arm.read().q, args.fps)
     cam.check_scene(args.robot)
     return cam.start()
 
@@ -330,13 +332,23 @@ def _twin_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fault-at", type=float, default=5.0, help="seconds after the start (default 5)"
     )
+    add_part_arguments(p)
     return p
+
+
+def _twin_scene(args: argparse.Namespace) -> Any:
+    """The twin's scene (``TwinSceneConfig``) of ``--scenario``, ``--seed`` and the part flags."""
+    from inspect_env.twin.mujoco_backend import TwinSceneConfig
+
+    files = tuple(str(Path(f).expanduser().resolve()) for f in dict.fromkeys(args.part or ()))
+    return TwinSceneConfig(args.scenario, args.seed, part=files, part_units=args.part_units,
+                           part_scale=float(args.part_scale))  # fmt: skip
 
 
 def twin_main(argv: list[str] | None = None) -> int:
     """``inspect-env twin``: the MuJoCo twin on a loopback address until Ctrl-C."""
     from inspect_env.twin import ControllerConfig, TwinServer
-    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, TwinSceneConfig, twin_serial
+    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, twin_serial
 
     args = _twin_parser().parse_args(argv)
     if args.seed < 0:
@@ -350,7 +362,7 @@ def twin_main(argv: list[str] | None = None) -> int:
         )
         return EXIT_REFUSED
     try:
-        scene = TwinSceneConfig(args.scenario, args.seed)
+        scene = _twin_scene(args)
         controller = ControllerConfig(serial_number=twin_serial(scene))
         server = TwinServer(MujocoTwinBackend(scene), args.host, controller_config=controller)
         server.start()

@@ -112,6 +112,15 @@ class Part:
         }
 
 
+def shipped_parts() -> tuple[str, ...]:
+    """The parts shipped in ``inspect_env.models`` (``models/generate_parts.py``), sorted."""
+    import inspect_env.models as models
+
+    folder = Path(models.__file__).with_name("parts")
+    files = sorted(p for p in folder.glob("*") if p.suffix.lower() in PART_SUFFIXES)
+    return tuple(str(p) for p in files)
+
+
 def load_part(
     path: str | Path,
     units: str = "m",

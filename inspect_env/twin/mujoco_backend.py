@@ -15,8 +15,11 @@ run with ``ControllerConfig(serial_number=twin_serial(config))`` lets it check t
 
 from __future__ import annotations
 
+import hashlib
 import zlib
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -37,6 +40,23 @@ class TwinSceneConfig:
     seed: int = 0
     noise: str = "d405"
     protective_stop_decel: float = 20.0  # [m/s^2, rad/s^2]
+    # the user's part (mesh files, their units and scale: EnvConfig's part options); empty: the
+    # scenario's own surface (a part scenario: the shipped parts)
+    part: tuple[str, ...] = ()
+    part_units: str = "m"
+    part_scale: float = 1.0
+
+    def part_options(self) -> dict[str, Any]:
+        """The env options of the part, if any (``scene.scenarios``' part scenarios without a
+        part run on the shipped parts, as ``inspect-env eval`` does)."""
+        from inspect_env.scene.part import shipped_parts
+        from inspect_env.scene.scenarios import get_scenario
+
+        files = self.part or (shipped_parts() if get_scenario(self.scenario).needs_part else ())
+        if not files:
+            return {}
+        units = self.part_units if self.part else "m"
+        return {"part": tuple(files), "part_units": units, "part_scale": self.part_scale}
 
     def __post_init__(self) -> None:
         from inspect_env.scene.scenarios import SCENARIOS
@@ -52,7 +72,12 @@ def twin_serial(config: TwinSceneConfig) -> str:
     """The serial number a twin of ``config`` reports on its dashboard (``get serial number``):
     UR's 11-digit form, ``2018`` + 7 digits of a CRC of (scenario, seed, noise). The twin
     camera checks it, so a bridge cannot render a scene other than the twin's."""
-    crc = zlib.crc32(f"{config.scenario}:{config.seed}:{config.noise}".encode())
+    text = f"{config.scenario}:{config.seed}:{config.noise}"
+    part = config.part_options()
+    if part:  # the parts' contents, units and scale: a bridge must render the same part
+        digests = [hashlib.sha256(Path(f).read_bytes()).hexdigest() for f in part["part"]]
+        text += f":{','.join(digests)}:{part['part_units']}:{part['part_scale']!r}"
+    crc = zlib.crc32(text.encode())
     return f"2018{crc % 10**7:07d}"
 
 
@@ -61,7 +86,8 @@ def twin_scene(config: TwinSceneConfig) -> InspectSurfaceEnv:
     from inspect_env.scene.scenarios import get_scenario
 
     scenario = get_scenario(config.scenario)
-    env = InspectSurfaceEnv(**scenario.env_kwargs(config.noise, include_depth=False))
+    kwargs = {**scenario.env_kwargs(config.noise, include_depth=False), **config.part_options()}
+    env = InspectSurfaceEnv(**kwargs)
     env.reset(seed=config.seed)
     return env
 
@@ -89,6 +115,8 @@ class MujocoTwinBackend(TwinBackend):
             self.protective_stop()
 
     def _touches_surface(self) -> bool:
+        if self.env.part_kinds:  # a part: the env's clearance test against its triangles
+            return self.env._contact_with_surface()
         data = self.sim.data
         for i in range(data.ncon):
             c = data.contact[i]
