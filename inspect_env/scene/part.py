@@ -221,7 +221,7 @@ def _read_with_open3d(p: Path) -> tuple[F, NDArray[np.int32]]:
     level = o3d.utility.get_verbosity_level()
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     try:
-        mesh = o3d.io.read_triangle_mesh(str(p))
+        mesh = o3d.io.read_triangle_mesh(p)
         mesh.remove_duplicated_vertices()
     finally:
         o3d.utility.set_verbosity_level(level)

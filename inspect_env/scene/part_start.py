@@ -164,7 +164,7 @@ class PartStartSampler:
     def _anchor(self, i: int, rng: np.random.Generator) -> tuple[F, F]:
         """A point on part ``i`` (area-weighted) and its truth normal [part frame] (draw 3)."""
         kind = self.kinds[i]
-        tri = int(min(np.searchsorted(self._cdf[i], rng.random()), len(self._cdf[i]) - 1))
+        tri = min(int(np.searchsorted(self._cdf[i], rng.random())), len(self._cdf[i]) - 1)
         r1, r2 = rng.random(2)
         s = math.sqrt(r1)
         bary = np.array([1.0 - s, s * (1.0 - r2), s * r2])

@@ -43,16 +43,19 @@ class PartGeometry:
     def __init__(self, part: Part) -> None:
         self.part = part
         self._scene: Any = None
+        self._arrays: tuple[NDArray, ...] = ()
 
     def _ensure(self) -> Any:
         if self._scene is None:
             import open3d as o3d
 
             scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(
-                o3d.core.Tensor(self.part.vertices.astype(np.float32)),
-                o3d.core.Tensor(self.part.faces.astype(np.uint32)),
+            # from_numpy shares the arrays: they are kept alive with the scene
+            self._arrays = (
+                np.ascontiguousarray(self.part.vertices, dtype=np.float32),
+                np.ascontiguousarray(self.part.faces, dtype=np.uint32),
             )
+            scene.add_triangles(*(o3d.core.Tensor.from_numpy(a) for a in self._arrays))
             self._scene = scene
         return self._scene
 
@@ -61,8 +64,10 @@ class PartGeometry:
         miss) and barycentric coordinates (N, 3) of the first hit."""
         import open3d as o3d
 
-        rays = np.hstack([np.atleast_2d(origins), np.atleast_2d(directions)]).astype(np.float32)
-        out = self._ensure().cast_rays(o3d.core.Tensor(rays))
+        rays = np.ascontiguousarray(
+            np.hstack([np.atleast_2d(origins), np.atleast_2d(directions)]), dtype=np.float32
+        )
+        out = self._ensure().cast_rays(o3d.core.Tensor.from_numpy(rays))
         t = out["t_hit"].numpy().astype(np.float64)
         tri = out["primitive_ids"].numpy().astype(np.int64)
         uv = out["primitive_uvs"].numpy().astype(np.float64)
@@ -80,8 +85,8 @@ class PartGeometry:
         """Nearest mesh points (N, 3), their triangles (N,) and barycentric coordinates."""
         import open3d as o3d
 
-        q = o3d.core.Tensor(np.atleast_2d(points).astype(np.float32))
-        out = self._ensure().compute_closest_points(q)
+        q = np.ascontiguousarray(np.atleast_2d(points), dtype=np.float32)
+        out = self._ensure().compute_closest_points(o3d.core.Tensor.from_numpy(q))
         tri = out["primitive_ids"].numpy().astype(np.int64)
         uv = out["primitive_uvs"].numpy().astype(np.float64)
         bary = np.column_stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]])
@@ -91,11 +96,11 @@ class PartGeometry:
         """Unsigned distance (N,) [m] of points (N, 3) to the triangles."""
         import open3d as o3d
 
-        q = o3d.core.Tensor(np.atleast_2d(points).astype(np.float32))
-        return self._ensure().compute_distance(q).numpy().astype(np.float64)
+        q = np.ascontiguousarray(np.atleast_2d(points), dtype=np.float32)
+        return self._ensure().compute_distance(o3d.core.Tensor.from_numpy(q)).numpy().astype(float)
 
     def __getstate__(self) -> dict[str, Any]:  # the Embree scene does not pickle: rebuild it
-        return {"part": self.part, "_scene": None}
+        return {"part": self.part, "_scene": None, "_arrays": ()}
 
 
 class PartKind(SurfaceKind):
