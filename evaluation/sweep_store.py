@@ -26,9 +26,10 @@ def open_store(out: Path, spec: Any, settings: list[dict]) -> dict[tuple[int, in
     meta = out / "sweep.json"
     want = {"spec": asdict(spec), "settings": settings}
     if meta.is_file():
-        have = json.loads(meta.read_text())
-        if have != json.loads(json.dumps(want)):
-            diff = [k for k in want["spec"] if have.get("spec", {}).get(k) != want["spec"][k]]
+        have, want_json = json.loads(meta.read_text()), json.loads(json.dumps(want))
+        if have != want_json:  # compared as stored (tuples are JSON lists)
+            spec = want_json["spec"]
+            diff = [k for k in spec if have.get("spec", {}).get(k) != spec[k]]
             raise ConfigError(
                 f"{out} holds a different sweep (differs in: {', '.join(diff) or 'settings'}); "
                 "give another --out, or the same arguments to resume it"
