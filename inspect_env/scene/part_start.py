@@ -25,7 +25,10 @@ the anchor (room for a scanning operator); ``feature`` the aligned ROI holds a f
 than the estimator can follow: a ray's hit normal turns from the anchor's by more than a
 sphere of the perception's ``min_radius_m`` (4 cm) would at that distance, + 2 deg (a weld
 toe, a machined edge: there the normal at the axis is not what a ROI of 5 cm measures);
-then in the env ``ik`` no joint solution,
+``unmeasurable`` the estimator itself, on the noise-free ROI ray-cast from the aligned pose,
+finds no surface or misses the truth normal by more than 1 deg (the convergence band): a
+coarse tessellation whose facets the ROI averages (a 900-triangle scan), or a curvature the
+local fit refuses; then in the env ``ik`` no joint solution,
 ``singular`` a start where the servo already slows down, ``contact`` the arm touches the part.
 """
 
@@ -42,7 +45,7 @@ from numpy.typing import NDArray
 
 from inspect_env.core.frames import rotvec_to_matrix
 from inspect_env.core.intrinsics import Intrinsics
-from inspect_env.perception.estimator import PerceptionConfig, default_roi
+from inspect_env.perception.estimator import PerceptionConfig, default_roi, estimate_normal
 from inspect_env.scene.builder import TABLE_TOP_Z_M
 from inspect_env.scene.episode import (
     P_NOMINAL_WORLD,
@@ -53,12 +56,14 @@ from inspect_env.scene.episode import (
 )
 from inspect_env.scene.part_surface import PartKind
 from inspect_env.scene.surfaces import Surface
+from inspect_env.sensing.raycast import RoiRaycaster
 
 F = NDArray[np.float64]
 FACING_MIN_Z = -math.sin(math.radians(30.0))
 WORKSPACE_MARGIN_M = 0.05
 TABLE_CLEARANCE_M = 0.05
 ROI_GRID = 5
+UNMEASURABLE_DEG = 1.0  # the convergence band: a start the estimator misses by more is refused
 SCAN_DIRECTIONS = 8
 
 
@@ -70,6 +75,7 @@ class Rejection(enum.StrEnum):
     OCCLUDED = "occluded"
     EDGE = "edge"
     FEATURE = "feature"
+    UNMEASURABLE = "unmeasurable"
     IK = "ik"
     SINGULAR = "singular"
     CONTACT = "contact"
@@ -112,6 +118,7 @@ class PartStartSampler:
         self.kinds, self.cfg = list(kinds), config
         self._rays_cam = _roi_rays_cam(intrinsics, perception)
         self._min_radius_m = perception.min_radius_m
+        self._roi = RoiRaycaster(None, intrinsics, perception)  # its rays only: cast here
         self._T_base_world = np.asarray(T_base_world, float)
         box = np.asarray(config.workspace_m, float)
         self._box = box + np.array([WORKSPACE_MARGIN_M, -WORKSPACE_MARGIN_M])
@@ -202,7 +209,26 @@ class PartStartSampler:
             return Rejection.FEATURE
         if self.cfg.part_scan_margin_m > 0 and not self._scan_room(kind, R_wp, p_wp, R_al, p_al):
             return Rejection.EDGE
+        if self._unmeasurable(kind, R_wp, p_wp, R_al, p_al, normal):
+            return Rejection.UNMEASURABLE
         return None
+
+    def _unmeasurable(self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F, normal: F) -> bool:
+        """The estimator, aligned and without noise, misses the truth at the axis by more than
+        ``UNMEASURABLE_DEG`` or finds no surface: where a coarse tessellation's facets or a
+        curvature under the estimator's limit make the normal at the axis something the ROI
+        does not measure."""
+        dirs = (self._roi.rays_cam @ R_al.T) @ R_wp
+        origins = np.broadcast_to((p_al - p_wp) @ R_wp, dirs.shape)
+        t, _, _ = kind.geometry.cast(origins, dirs)
+        est = estimate_normal(
+            self._roi.depth_from_distances(t), self._roi.intrinsics, self._roi.perception_config
+        )
+        if not est.valid:
+            return True
+        n_cam = R_al.T @ normal
+        cos = float(np.clip(np.dot(est.normal, n_cam), -1.0, 1.0))
+        return math.degrees(math.acos(cos)) > UNMEASURABLE_DEG
 
     def _sharp(self, normals: F, hits: F, anchor: F, n_anchor: F) -> bool:
         """A ROI hit whose normal turns from the anchor's more than a sphere of the estimator's

@@ -69,6 +69,17 @@ class RoiRaycaster:
         self.mesh_caster: Callable[[mujoco.MjData, NDArray, NDArray], NDArray] | None = None
         self.exclude_body = -1
 
+    def depth_from_distances(self, dist_m: NDArray) -> NDArray[np.float32]:
+        """The ROI depth crop (h, w) [m, planar z] of distances along ``rays_cam`` (0: none)."""
+        d = np.asarray(dist_m, dtype=float)
+        z = np.where(np.isfinite(d) & (d >= 0), d / self._norm, 0.0)
+        return z.reshape(self._shape).astype(np.float32)
+
+    @property
+    def rays_cam(self) -> NDArray:
+        """The ROI's unit rays (N, 3) [cam frame], in the crop's row-major order."""
+        return self._rays_cam
+
     def capture(self, data: mujoco.MjData, site_camera: int) -> NDArray[np.float32]:
         """Depth crop ``(h, w)`` [m] seen from the optical-frame site ``site_camera``."""
         R = data.site_xmat[site_camera].reshape(3, 3)
