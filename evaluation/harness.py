@@ -49,7 +49,7 @@ from inspect_env.envs import metrics as M
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
-from inspect_env.evaluation.part_cli import add_part_arguments, check_parts, with_parts
+from inspect_env.scene.part_cli import add_part_arguments, check_parts, with_parts
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 

@@ -25,7 +25,7 @@ from types import MappingProxyType
 from typing import Any
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
-from inspect_env.evaluation.part_cli import part_overrides
+from inspect_env.scene.part_cli import part_overrides
 from inspect_env.scene.scenarios import Scenario, get_scenario
 
 RETRIES_DEFAULT = 2  # a task is tried 1 + 2 times before it is reported as failed

@@ -202,7 +202,7 @@ def test_part_flags_reach_every_command(ball_mm, tmp_path, capsys):
     env = dict(sweep.job_of(sweep._spec(args), {}).env)
     assert env == {"part": (str(ball_mm),), "part_units": "mm", "part_scale": 0.5}
     # no --part: the part scenarios run on the shipped parts, the others on their own surfaces
-    from inspect_env.evaluation.part_cli import shipped_parts, with_parts
+    from inspect_env.scene.part_cli import shipped_parts, with_parts
     from inspect_env.scene.scenarios import get_scenario
 
     args = harness.build_parser().parse_args([])

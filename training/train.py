@@ -55,7 +55,7 @@ from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
-from inspect_env.evaluation.part_cli import add_part_arguments, part_overrides
+from inspect_env.scene.part_cli import add_part_arguments, part_overrides
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.training.policies import (
     LoadedModel,
