@@ -260,3 +260,14 @@ def test_the_twin_rehearses_on_the_same_part(ball_mm):
     backend.sim.data.mocap_pos[mocap] = backend.sim.data.site_xpos[cam] - [0, 0, 0.1]
     mujoco.mj_forward(backend.env.model, backend.sim.data)  # the ball through the camera
     assert backend._touches_surface()
+
+
+def test_the_batched_env_takes_a_part(ball_mm):
+    mode = "vector_entry_point"
+    envs = gym.make_vec("InspectSurfaceLite-v0", num_envs=2, vectorization_mode=mode,
+                        part=str(ball_mm), part_units="mm")  # fmt: skip
+    _, info = envs.reset(seed=0)
+    assert all(k.startswith("part:ball@") for k in info["surface_kind"])
+    _, _, terminated, _, info = envs.step(np.zeros((2, 6)))
+    assert not terminated.any() and np.isfinite(info["error_deg"]).all()
+    envs.close()
