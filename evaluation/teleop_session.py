@@ -59,6 +59,7 @@ class TrialEnd(StrEnum):
 
     DONE = "done"
     TERMINATED = "terminated"  # the env's own reason is written instead (lost view, ...)
+    AXIS_OFF_SURFACE = "optical axis off the surface at SPACE"  # no true error to judge
     GAVE_UP = "given up by the operator"
     WINDOW_CLOSED = "window closed"
     INTERRUPTED = "interrupted"
@@ -119,14 +120,19 @@ class TeleopSession:
         clock: Callable[[], float] = time.monotonic,
         on_record: Callable[[TrialRecord, list], None] | None = None,
         env_options: dict[str, Any] | None = None,
+        record_steps: bool = False,
     ) -> None:
         """``env_options``: env options over the human-30 scene's (``--part FILE``: the user's
         part instead of the flat plane)."""
         from inspect_env.envs.env import InspectSurfaceEnv
+        from inspect_env.evaluation.dataset import EpisodeRecorder
 
         self.scenario = get_scenario("human-30")
         kwargs = {**self.scenario.env_kwargs(noise, include_depth=False), **(env_options or {})}
         self.env = InspectSurfaceEnv(**kwargs)
+        # record_steps: every step kept for a Minari dataset (inspect-env teleop --dataset)
+        self.recorder = EpisodeRecorder(self.env) if record_steps else None
+        self._stepped = self.recorder or self.env
         self.dt_s = self.env.cfg.ctrl_dt_s
         self.assist, self.practice, self.seed = assist, practice, seed
         self.config, self.clock, self.on_record = config or TeleopConfig(), clock, on_record
@@ -154,7 +160,7 @@ class TeleopSession:
         self.phase = Phase.READY if len(self.records) < self.n_trials else Phase.FINISHED
         if self.phase is Phase.FINISHED:
             return
-        self.obs, self.info = self.env.reset(seed=self.trial_seed)
+        self.obs, self.info = self._stepped.reset(seed=self.trial_seed)
         self.policy.reset()
         self.rows: list[list[float]] = []
         self.t0_wall = self.t0_sim = math.nan
@@ -179,6 +185,8 @@ class TeleopSession:
         """End the running trial (a no-op otherwise) and hand its record to ``on_record``."""
         if self.phase is not Phase.RUNNING:
             return
+        if how is TrialEnd.DONE and not math.isfinite(float(self.info["error_deg"])):
+            how = TrialEnd.AXIS_OFF_SURFACE  # SPACE with the axis past the plate's edge
         wall, sim = self.elapsed()
         factor = sim / wall if wall > 0 else 1.0
         rec = TrialRecord(
@@ -272,7 +280,7 @@ class TeleopSession:
             action = self.policy.act(obs)
         else:
             action = np.clip(cmd / ACTION_SCALE, -1, 1).astype(np.float32)
-        self.obs, _, terminated, _, self.info = self.env.step(action)
+        self.obs, _, terminated, _, self.info = self._stepped.step(action)
         self._steps += 1
         self.rows.append(self._row(cmd))
         if terminated:

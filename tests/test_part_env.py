@@ -38,7 +38,7 @@ def bowl(radius_m: float, chord_m: float):
 
 
 def test_lite_env_on_a_part_resets_and_steps(ball_mm):
-    env = gym.make("InspectSurfaceLite-v0", part=str(ball_mm), part_units="mm")
+    env = gym.make("InspectSurfaceLite-v1", part=str(ball_mm), part_units="mm")
     obs, info = env.reset(seed=3)
     assert info["surface_kind"].startswith("part:ball@")
     assert info["part"]["units"] == "mm" and info["part"]["path"].endswith("ball.stl")
@@ -57,9 +57,9 @@ def test_lite_env_on_a_part_resets_and_steps(ball_mm):
 def test_parts_are_drawn_one_per_episode_and_reproducibly(ball_mm, tmp_path):
     cube_m = write_mesh(tmp_path / "cube_m.stl", *box((0.12, 0.12, 0.12)))
     with pytest.raises(ModelError, match="try --part-units m"):  # 0.24 mm read as mm
-        gym.make("InspectSurfaceLite-v0", part=[str(ball_mm), str(cube_m)], part_units="mm")
+        gym.make("InspectSurfaceLite-v1", part=[str(ball_mm), str(cube_m)], part_units="mm")
     cube = write_mesh(tmp_path / "cube.stl", *box((120.0, 120.0, 120.0)))
-    env = gym.make("InspectSurfaceLite-v0", part=[str(ball_mm), str(cube), str(cube)],
+    env = gym.make("InspectSurfaceLite-v1", part=[str(ball_mm), str(cube), str(cube)],
                    part_units="mm")  # fmt: skip
     assert len(env.unwrapped.part_kinds) == 2  # the same file twice is one part
     kinds = [env.reset(seed=s)[1]["surface_kind"].split("@")[0] for s in range(8)]
@@ -71,7 +71,7 @@ def test_parts_are_drawn_one_per_episode_and_reproducibly(ball_mm, tmp_path):
 
 def test_a_part_with_no_valid_start_names_the_refusals(tmp_path):
     tiny = write_mesh(tmp_path / "tiny.stl", *box((0.008, 0.008, 0.008)))
-    env = gym.make("InspectSurfaceLite-v0", part=str(tiny))
+    env = gym.make("InspectSurfaceLite-v1", part=str(tiny))
     with pytest.raises(ModelError, match=r"no valid start pose on tiny.stl .*edge \d+"):
         env.reset(seed=0)
     env.close()
@@ -79,11 +79,11 @@ def test_a_part_with_no_valid_start_names_the_refusals(tmp_path):
 
 def test_bad_part_options_are_refused():
     with pytest.raises(ConfigError, match="part_units"):
-        gym.make("InspectSurfaceLite-v0", part="x.stl", part_units="cm")
+        gym.make("InspectSurfaceLite-v1", part="x.stl", part_units="cm")
     with pytest.raises(ConfigError, match="part_scale"):
-        gym.make("InspectSurfaceLite-v0", part="x.stl", part_scale=-1)
+        gym.make("InspectSurfaceLite-v1", part="x.stl", part_scale=-1)
     with pytest.raises(ModelError, match="not found"):
-        gym.make("InspectSurfaceLite-v0", part="/nonexistent/x.stl")
+        gym.make("InspectSurfaceLite-v1", part="/nonexistent/x.stl")
 
 
 def test_contact_is_tested_against_the_triangles_not_the_hull(tmp_path):
@@ -91,7 +91,7 @@ def test_contact_is_tested_against_the_triangles_not_the_hull(tmp_path):
     hull MuJoCo would collide says it does. The shell through the camera is a contact."""
     v, f = bowl(0.2, 2e-4)
     path = write_mesh(tmp_path / "bowl.stl", v, f)
-    env = gym.make("InspectSurfaceLite-v0", part=str(path)).unwrapped
+    env = gym.make("InspectSurfaceLite-v1", part=str(path)).unwrapped
     env.reset(seed=0)
     gid = mujoco.mj_name2id(env.model, mujoco.mjtObj.mjOBJ_GEOM, "d405_housing")
     housing = env.data.geom_xpos[gid].copy()
@@ -126,7 +126,7 @@ def test_mujoco_would_collide_the_bowls_hull(tmp_path):
 
 
 def test_the_depth_render_draws_the_mesh(ball_mm):
-    env = gym.make("InspectSurface-v0", part=str(ball_mm), part_units="mm", noise="ideal")
+    env = gym.make("InspectSurface-v1", part=str(ball_mm), part_units="mm", noise="ideal")
     obs, info = env.reset(seed=1)
     depth = env.unwrapped.sensor.render_depth(env.unwrapped.data)
     h, w = depth.shape
@@ -227,7 +227,7 @@ def test_part_scan_records_coverage_and_draws_its_map(ball_mm, tmp_path):
 
 
 def test_start_sampler_refuses_features_sharper_than_the_estimator_follows(ball_mm):
-    env = gym.make("InspectSurfaceLite-v0", part=str(ball_mm), part_units="mm").unwrapped
+    env = gym.make("InspectSurfaceLite-v1", part=str(ball_mm), part_units="mm").unwrapped
     sampler = env._part_sampler
     n0 = np.array([0.0, 0.0, 1.0])
 
@@ -264,7 +264,7 @@ def test_the_twin_rehearses_on_the_same_part(ball_mm):
 
 def test_the_batched_env_takes_a_part(ball_mm):
     mode = "vector_entry_point"
-    envs = gym.make_vec("InspectSurfaceLite-v0", num_envs=2, vectorization_mode=mode,
+    envs = gym.make_vec("InspectSurfaceLite-v1", num_envs=2, vectorization_mode=mode,
                         part=str(ball_mm), part_units="mm")  # fmt: skip
     _, info = envs.reset(seed=0)
     assert all(k.startswith("part:ball@") for k in info["surface_kind"])

@@ -35,9 +35,8 @@ PACKAGES = ("mujoco", "gymnasium", "stable-baselines3", "torch", "open3d", "nump
 _SOURCE_DIR = Path(__file__).resolve().parent
 _GL_PROBE = """
 import os
-headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-if headless and "MUJOCO_GL" not in os.environ:
-    os.environ["MUJOCO_GL"] = "egl"  # as the renderers do (inspect_env.sensing.camera)
+from inspect_env.core.gl import choose_backend
+choose_backend()  # as ``import inspect_env`` does
 import mujoco
 ctx = mujoco.GLContext(16, 16)
 ctx.make_current()
@@ -138,7 +137,7 @@ class Provenance:
         self.command = shlex.join(argv)
         self.started = datetime.now(UTC)
         self._t0 = time.monotonic()
-        self.static = {
+        self.static: dict[str, Any] = {
             "code": git_state(),
             "command": self.command,
             "cwd": os.getcwd(),
@@ -146,10 +145,15 @@ class Provenance:
             "machine": machine(gl),
         }
 
-    def as_dict(self, complete: bool) -> dict[str, Any]:
-        """JSON-friendly provenance: the facts above, start time, wall time so far, complete."""
+    def as_dict(self, complete: bool, gl: dict[str, str] | None = None) -> dict[str, Any]:
+        """JSON-friendly provenance: the facts above, start time, wall time so far, complete.
+        ``gl``: the GL the run's rendering processes used, for ``machine.gl`` (a run whose
+        workers render knows it only from them; the probe here would name this process's)."""
+        static: dict[str, Any] = dict(self.static)
+        if gl is not None:
+            static["machine"] = {**self.static["machine"], "gl": dict(gl)}
         return {
-            **self.static,
+            **static,
             "started_utc": self.started.isoformat(timespec="seconds"),
             "wall_s": round(time.monotonic() - self._t0, 3),
             "complete": bool(complete),

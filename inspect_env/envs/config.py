@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -114,8 +115,15 @@ class EnvConfig:
     part_jitter_m: float = 0.05  # of the part's centre in x, y
     part_scan_margin_m: float = 0.0  # room around a start the optical axis must find on the part
 
+    # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
+    # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
+    # episode's servo latency / gain draws (and adds its time constant), its depth terms go on
+    # top of the noise preset. None: the scenario's own distributions.
+    calibration: str | None = None
+
     def __post_init__(self) -> None:
         _check_part_options(self)
+        _check_calibration(self.calibration)
         require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
         for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
             _require_range(name, getattr(self, name))
@@ -248,6 +256,17 @@ def _check_part_options(cfg: EnvConfig) -> None:
     _require_range("part_tilt_deg", cfg.part_tilt_deg, low=0.0, high=90.0)
     require(0 <= cfg.part_jitter_m <= 0.3, "part_jitter_m must lie in [0, 0.3] m")
     require(0 <= cfg.part_scan_margin_m <= 0.5, "part_scan_margin_m must lie in [0, 0.5] m")
+
+
+def _check_calibration(path: Any) -> None:
+    """``calibration`` must be None or a readable calibration file (``ConfigError`` says why)."""
+    if path is None:
+        return
+    if not isinstance(path, str | os.PathLike):
+        raise ConfigError(f"calibration must be a file path, got {path!r}")
+    from inspect_env.envs.calibration_file import load_calibration
+
+    load_calibration(path)
 
 
 def paper_overrides() -> dict[str, Any]:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import hashlib
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ from inspect_env.core.errors import ActionError
 from inspect_env.core.frames import pose_to_T
 from inspect_env.core.vectors import finite_vector
 from inspect_env.envs.env import InspectSurfaceEnv
+from inspect_env.robot.servo import ServoConfig
 from inspect_env.twin.backend import SafetyMode, TwinBackend, TwinState, positive
 
 
@@ -40,6 +41,12 @@ class TwinSceneConfig:
     seed: int = 0
     noise: str = "d405"
     protective_stop_decel: float = 20.0  # [m/s^2, rad/s^2]
+    # The arm the twin plays (None: the scenario's episode values): speedL dead time [s],
+    # tracking gain, first-order time constant [s] (``ServoConfig``), e.g. from a calibration.
+    servo_latency_s: float | None = None
+    servo_gain: float | None = None
+    servo_time_constant_s: float | None = None
+    calibration: str | None = None  # a calibration file: the env's (servo; the flags win)
     # the user's part (mesh files, their units and scale: EnvConfig's part options); empty: the
     # scenario's own surface (a part scenario: the shipped parts)
     part: tuple[str, ...] = ()
@@ -81,12 +88,24 @@ def twin_serial(config: TwinSceneConfig) -> str:
     return f"2018{crc % 10**7:07d}"
 
 
+def twin_servo_config(base: ServoConfig, config: TwinSceneConfig) -> ServoConfig:
+    """``base`` with the servo values ``config`` sets (range-checked by ``ServoConfig``)."""
+    values = {
+        "latency_s": config.servo_latency_s,
+        "velocity_gain": config.servo_gain,
+        "time_constant_s": config.servo_time_constant_s,
+    }
+    return replace(base, **{k: float(v) for k, v in values.items() if v is not None})
+
+
 def twin_scene(config: TwinSceneConfig) -> InspectSurfaceEnv:
     """The image-free simulated env of ``config.scenario``, reset with ``config.seed``."""
     from inspect_env.scene.scenarios import get_scenario
 
     scenario = get_scenario(config.scenario)
     kwargs = {**scenario.env_kwargs(config.noise, include_depth=False), **config.part_options()}
+    if config.calibration is not None:
+        kwargs["calibration"] = config.calibration
     env = InspectSurfaceEnv(**kwargs)
     env.reset(seed=config.seed)
     return env
@@ -99,11 +118,13 @@ class MujocoTwinBackend(TwinBackend):
         self.config = config or TwinSceneConfig()
         self.env = twin_scene(self.config)
         self.sim = self.env.sim
+        self.sim.servo.config = twin_servo_config(self.sim.servo.config, self.config)
         self._n_per_s = 1.0 / self.sim.sim_dt
         self._surface_geoms = frozenset(self.env.scene.geoms.values())
         self._tcp_offset = np.concatenate([self.sim.servo.T_flange_tcp[:3, 3], np.zeros(3)])
         self._safety = SafetyMode.NORMAL
         self.collided = False
+        self._last_speed_l: tuple[tuple[float, ...], float] | None = None
 
     def step(self, dt_s: float) -> None:
         n = int(round(dt_s * self._n_per_s))
@@ -128,9 +149,17 @@ class MujocoTwinBackend(TwinBackend):
         twist = finite_vector(twist_base, 6, "twist_base")
         if self._safety != SafetyMode.NORMAL:
             return  # a stopped arm ignores motion until the stop is cleared
+        command = (tuple(twist.tolist()), float(accel))
+        if command == self._last_speed_l:
+            # The control script runs a held speedL every 2 ms cycle; the same command again
+            # changes nothing, and queueing it every cycle kept the servo from its quiet steps
+            # (the twin's clock then fell behind on a loaded PC).
+            return
         self.sim.servo.speed_l(twist, positive(accel, "accel"))
+        self._last_speed_l = command
 
     def speed_stop(self, decel: float) -> None:
+        self._last_speed_l = None
         self.sim.servo.speed_stop(positive(decel, "decel"))
 
     def set_tcp(self, pose_flange_tcp: ArrayLike) -> None:
@@ -140,6 +169,7 @@ class MujocoTwinBackend(TwinBackend):
 
     def protective_stop(self, mode: SafetyMode = SafetyMode.PROTECTIVE_STOP) -> None:
         self._safety = mode
+        self._last_speed_l = None
         self.sim.servo.speed_stop(self.config.protective_stop_decel)
 
     def unlock_protective_stop(self) -> None:

@@ -103,7 +103,7 @@ def steps_per_s(env_id: str, steps: int, seed: int, **options) -> float:
 
 
 def bench_steps(path: Path, steps: int, rounds: int) -> None:
-    for env_id in ("InspectSurfaceLite-v0", "InspectSurface-v0"):
+    for env_id in ("InspectSurfaceLite-v1", "InspectSurface-v1"):
         plane, part = [], []
         for r in range(rounds):
             plane.append(steps_per_s(env_id, steps, r, surface_kinds=("plane",)))
@@ -124,7 +124,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         if args.only in (None, "load"):
             big = write_stl(Path(tmp) / "plate_100k.stl", *wavy_plate(100_000))
-            for env_id in ("InspectSurfaceLite-v0", "InspectSurface-v0"):
+            for env_id in ("InspectSurfaceLite-v1", "InspectSurface-v1"):
                 bench_load(big, env_id)
         if args.only in (None, "steps"):
             mid = write_stl(Path(tmp) / "plate_35k.stl", *wavy_plate(35_000))
