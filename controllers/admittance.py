@@ -37,28 +37,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from inspect_env.core.config import require
+from inspect_env.core.config import check_options, option
 from inspect_env.core.errors import ActionError
 from inspect_env.core.task import TASK
 
 NegativeK2 = Literal["keep", "clamp"]
 Vec3 = tuple[float, float, float]
-NEGATIVE_K2_POLICIES: tuple[str, ...] = ("keep", "clamp")
-
-
-def _check_positive(name: str, value: object) -> None:
-    ok = (
-        isinstance(value, int | float)
-        and not isinstance(value, bool)
-        and math.isfinite(value)
-        and value > 0
-    )
-    require(ok, f"{name} must be a finite number > 0, got {value!r}")
+NEGATIVE_K2_POLICIES: tuple[NegativeK2, ...] = get_args(NegativeK2)
+_POSITIVE: dict[str, Any] = {"low": 0.0, "low_open": True}
 
 
 @dataclass(frozen=True)
@@ -94,28 +85,22 @@ class AdmittanceConfig:
     equivalent zeta of 0.994, an overshoot of ~3e-11 deg from 15 deg after a minute.
     """
 
-    m_kg: float = 2.5
-    mu: float = 1.0
-    R_m: float = 0.65
-    d_m: float = TASK.standoff_m
-    v_max_mps: float = TASK.v_max_mps
-    theta_max_deg: float = 20.0
-    s: float = 0.75
-    zeta: float = 1.0
-    negative_k2: NegativeK2 = "keep"
+    m_kg: float = option(2.5, help="virtual sphere mass", units="kg", **_POSITIVE)
+    mu: float = option(1.0, help="viscosity of the medium", units="Pa s", **_POSITIVE)
+    R_m: float = option(0.65, help="virtual sphere radius", units="m", **_POSITIVE)
+    d_m: float = option(TASK.standoff_m, help="pivot to camera distance", units="m", **_POSITIVE)
+    v_max_mps: float = option(TASK.v_max_mps, help="camera speed limit", units="m/s", **_POSITIVE)
+    theta_max_deg: float = option(
+        20.0, help="largest error met unsaturated", units="deg", high=180.0, **_POSITIVE
+    )
+    s: float = option(0.75, help="safety factor on wn", high=1.0, **_POSITIVE)
+    zeta: float = option(1.0, help="closed-loop damping ratio", **_POSITIVE)
+    negative_k2: NegativeK2 = option(
+        "keep", help="keep or clamp a negative k2", choices=NEGATIVE_K2_POLICIES
+    )
 
     def __post_init__(self) -> None:
-        for name in ("m_kg", "mu", "R_m", "d_m", "v_max_mps", "theta_max_deg", "s", "zeta"):
-            _check_positive(name, getattr(self, name))
-        require(self.s <= 1.0, f"s (safety factor) must be in (0, 1], got {self.s!r}")
-        require(
-            self.theta_max_deg <= 180.0,
-            f"theta_max_deg must be in (0, 180] deg, got {self.theta_max_deg!r}",
-        )
-        require(
-            self.negative_k2 in NEGATIVE_K2_POLICIES,
-            f"negative_k2 must be one of {NEGATIVE_K2_POLICIES}, got {self.negative_k2!r}",
-        )
+        check_options(self)
 
 
 # --- derived quantities (pure functions; paper III-B..D) -------------------------------------

@@ -46,11 +46,11 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
+from inspect_env.envs.cli_options import add_env_options
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
-from inspect_env.sensing.depth_noise import NOISE_PRESETS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 1, 2, 130
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
@@ -217,13 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="BASE",
         help=f"episode i uses seed BASE + i (default 0; BASE + i in 0..{SEED_MAX})",
     )
-    p.add_argument(
-        "--noise",
-        choices=tuple(NOISE_PRESETS),
-        default="d405",
-        help="camera depth error model (default d405; d405-no-systematic: without the "
-        "per-episode calibration error, for ablations)",
-    )
+    add_env_options(p, "noise")
     p.add_argument(
         "--policy",
         action="append",
@@ -262,19 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="episode length [s] (default: the scenario's, 15 s; scan 20 s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument(
-        "--estimator",
-        choices=("raw", "fused"),
-        default="raw",
-        help="per-frame normal estimates (default) or the base-frame fused estimate",
-    )
-    p.add_argument(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="depth + estimator (default) or the fast stand-in of "
-        "inspect_env.sensing.surrogate (image-free only)",
-    )
+    add_env_options(p, "estimator", "perception_model")
     add_scale_out_arguments(p)
     return p
 

@@ -302,9 +302,9 @@ def run(
 
 # --- CLI ---------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from inspect_env.envs.cli_options import add_env_option, add_env_options
     from inspect_env.evaluation.harness import add_scale_out_arguments
     from inspect_env.scene.scenarios import SCENARIOS
-    from inspect_env.sensing.depth_noise import NOISE_PRESETS
 
     p = argparse.ArgumentParser(
         prog="inspect-env sweep",
@@ -326,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="randomised", help=f"valid: {', '.join(SCENARIOS)}")
     p.add_argument("--episodes", type=int, default=20, metavar="N", help="per setting")
     p.add_argument("--seed", type=int, default=0, metavar="BASE", help="episode i: BASE + i")
-    p.add_argument("--noise", choices=tuple(NOISE_PRESETS), default="d405")
+    add_env_options(p, "noise")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="episode [s]")
     p.add_argument(
         "--policy",
@@ -334,12 +334,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="admittance|admittance-rangecal|PATH.zip|module:attr",
         help="the policy, built on each setting's controller",
     )
-    p.add_argument(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="depth + estimator (default) or the fast, slightly optimistic stand-in",
-    )
+    add_env_option(
+        p, "perception_model", help="depth + estimator (pipeline) or the fast, slightly "
+        "optimistic stand-in (surrogate)",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="also: resume DIR")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--list", action="store_true", help="print the parameters and exit")

@@ -9,6 +9,7 @@ search takes, refusing an unknown name or an out-of-range value with the valid n
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -17,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from inspect_env.controllers.admittance import NEGATIVE_K2_POLICIES
+from inspect_env.controllers.admittance import AdmittanceConfig
+from inspect_env.core.config import Option, options_of
 from inspect_env.core.errors import ConfigError
-from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.core.task import TASK
+from inspect_env.envs.config import EnvConfig
 
 
 @dataclass(frozen=True)
@@ -31,30 +34,28 @@ class SweepParam:
         target: ``"controller"`` (an ``AdmittanceConfig`` field), ``"env"`` (an ``EnvConfig``
             field, dotted into a nested option) or ``"noise"`` (the depth error preset).
         key: the field it sets.
-        lo, hi: the range of a number; ``lo_open``: ``lo`` itself excluded.
-        choices: the values of a categorical parameter (then lo, hi are unused).
-        integer: a whole number.
-        point_range: the env field is a (lo, hi) range drawn per episode; a value v sets (v, v).
         doc: one line for ``--list``.
+        option: the field's declared :class:`~inspect_env.core.config.Option`, its range
+            narrowed where the sweep says so; a ``pair`` field is a (lo, hi) range drawn per
+            episode, and a swept value v sets (v, v).
     """
 
     name: str
     target: str
     key: str
     doc: str
-    lo: float = 0.0
-    hi: float = math.inf
-    lo_open: bool = False
-    choices: tuple[str, ...] = ()
-    integer: bool = False
-    point_range: bool = False
+    option: Option
 
     def range_text(self) -> str:
-        if self.choices:
-            return "{" + ", ".join(self.choices) + "}"
-        return f"{'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]" + (
-            " integer" if self.integer else ""
-        )
+        return self.option.range_text()
+
+    @property
+    def integer(self) -> bool:
+        return self.option.integer
+
+    @property
+    def choices(self) -> tuple[str, ...]:
+        return self.option.choices
 
     def check(self, value: Any) -> Any:
         """``value`` as this parameter's type, or ``ConfigError`` naming the valid range."""
@@ -67,43 +68,57 @@ class SweepParam:
         except (TypeError, ValueError):
             msg = f"{self.name}={value!r}: not a number; valid: {self.range_text()}"
             raise ConfigError(msg) from None
-        below = x <= self.lo if self.lo_open else x < self.lo
-        if not math.isfinite(x) or below or x > self.hi or (self.integer and x != round(x)):
+        if not (math.isfinite(x) and self.option.within(x)):
             raise ConfigError(f"{self.name}={value!r} is out of range; valid: {self.range_text()}")
         return int(round(x)) if self.integer else x
 
     def override(self, value: Any) -> Any:
         """The config value that ``value`` stands for."""
-        return (value, value) if self.point_range else value
+        return (value, value) if self.option.pair else value
+
+
+def declared(target: str, key: str, narrower_high: float | None = None, why: str = "",
+             name: str | None = None) -> SweepParam:  # fmt: skip
+    """The :class:`SweepParam` of a config field, from the field's own declaration
+    (:class:`~inspect_env.core.config.Option`): ``target`` ``"controller"`` (an
+    ``AdmittanceConfig`` field) or ``"env"`` (an ``EnvConfig`` field, dotted into a nested
+    config); ``narrower_high``: a sweep's upper end below the valid one, for the reason ``why``
+    (the valid range is wider than is meaningful for this task); ``name``: the ``--param``
+    name (default ``key``). Target ``"noise"`` is ``EnvConfig.noise``, set as the run's preset."""
+    opt = _option(AdmittanceConfig if target == "controller" else EnvConfig, key)
+    hi = opt.high if narrower_high is None else narrower_high
+    if hi > opt.high:
+        raise ConfigError(f"sweep range of {key} above its valid {opt.range_text()}")
+    doc = opt.help
+    doc += ", fixed per setting" if opt.pair else ""
+    doc += f" (here <= {hi:g}{': ' + why if why else ''})" if hi < opt.high else ""
+    return SweepParam(name or key, target, key, doc, dataclasses.replace(opt, high=hi))
+
+
+def _option(cls: type, key: str) -> Option:
+    """The declared option of the (dotted) field ``key`` of config class ``cls``."""
+    head, _, rest = key.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    if rest:
+        return _option(type(fields[head].default_factory()), rest)  # type: ignore[misc]
+    return options_of(cls)[head]
 
 
 PARAMS: Mapping[str, SweepParam] = MappingProxyType({p.name: p for p in (
-    SweepParam("theta_max_deg", "controller", "theta_max_deg",
-               "largest error met unsaturated [deg]", 0.0, 180.0, lo_open=True),
-    SweepParam("s", "controller", "s", "safety factor on wn", 0.0, 1.0, lo_open=True),
-    SweepParam("zeta", "controller", "zeta", "closed-loop damping ratio (here <= 3)",
-               0.0, 3.0, lo_open=True),
-    SweepParam("negative_k2", "controller", "negative_k2", "keep or clamp a negative k2",
-               choices=NEGATIVE_K2_POLICIES),
-    SweepParam("v_max_mps", "controller", "v_max_mps",
-               "camera speed limit [m/s] (<= the action scale 0.25)", 0.0, 0.25, lo_open=True),
-    SweepParam("m_kg", "controller", "m_kg", "virtual sphere mass [kg] (here <= 50)",
-               0.0, 50.0, lo_open=True),
-    SweepParam("mu", "controller", "mu", "viscosity of the medium [Pa s] (here <= 10)",
-               0.0, 10.0, lo_open=True),
-    SweepParam("noise", "noise", "noise", "depth error preset", choices=tuple(NOISE_PRESETS)),
-    SweepParam("noise_scale", "env", "noise_scale",
-               "multiplies the random depth error terms", 0.0, 10.0),
-    SweepParam("servo_latency_s", "env", "servo_latency_s",
-               "speedL servo latency [s], fixed per setting (here <= 0.1)", 0.0, 0.1,
-               point_range=True),
-    SweepParam("mount_error_deg", "env", "mount_error_deg",
-               "camera-mount rotation error [deg] (here <= 5)", 0.0, 5.0),
-    SweepParam("perception_latency_frames", "env", "perception_latency_frames",
-               "frames between capture and estimate (here <= 5)", 0.0, 5.0, integer=True),
-    SweepParam("operator_speed_mps", "env", "operator.speed_mps",
-               "scanning operator speed [m/s] (here <= 0.1; scenarios with an operator)",
-               0.0, 0.1),
+    declared("controller", "theta_max_deg"),
+    declared("controller", "s"),
+    declared("controller", "zeta", 3.0),
+    declared("controller", "negative_k2"),
+    declared("controller", "v_max_mps", float(TASK.action_scale[0]), "the action scale"),
+    declared("controller", "m_kg", 50.0),
+    declared("controller", "mu", 10.0),
+    declared("noise", "noise"),
+    declared("env", "noise_scale"),
+    declared("env", "servo_latency_s", 0.1),
+    declared("env", "mount_error_deg", 5.0),
+    declared("env", "perception_latency_frames", 5),
+    declared("env", "operator.speed_mps", 0.1, "scenarios with an operator",
+             name="operator_speed_mps"),
 )})  # fmt: skip
 
 

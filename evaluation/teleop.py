@@ -38,6 +38,7 @@ import sys
 from pathlib import Path
 
 from inspect_env.core.errors import InspectEnvError
+from inspect_env.envs.cli_options import add_env_options
 from inspect_env.evaluation.teleop_session import TeleopSession
 
 
@@ -63,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--seed", type=int, default=0, help="trial N of the file uses seed SEED + N - 1 (default 0)"
     )
-    p.add_argument("--noise", default="d405", help="camera depth error model (default d405)")
+    add_env_options(p, "noise")
     p.add_argument("--size", default="1280x720", metavar="WxH", help="window size in pixels")
     p.add_argument(
         "--report",
@@ -97,10 +98,6 @@ def main(argv: list[str] | None = None) -> int:
         size = _size(args.size)
         if args.trials < 1:
             raise InspectEnvError(f"--trials must be >= 1, got {args.trials}")
-        from inspect_env.sensing.depth_noise import NOISE_PRESETS
-
-        if args.noise not in NOISE_PRESETS:
-            raise InspectEnvError(f"--noise {args.noise!r}; valid: {', '.join(NOISE_PRESETS)}")
     except InspectEnvError as exc:
         print(f"inspect-env teleop: error: {exc}", file=sys.stderr)
         return 2

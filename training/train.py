@@ -53,9 +53,9 @@ from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
+from inspect_env.envs.cli_options import add_env_option, add_env_options, env_overrides
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
-from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.training.policies import (
     LoadedModel,
     ModelPolicy,
@@ -90,11 +90,11 @@ class SeededResets(gym.Wrapper):
 
 def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
     """``InspectSurfaceEnv`` options; training uses ``--reward`` weights, evaluation never."""
-    kw: dict[str, Any] = {"preset": args.preset, "include_depth": False, "noise": args.noise}
+    kw: dict[str, Any] = {"include_depth": False, **env_overrides(args, "preset", "noise")}
     if training and args.reward:
         kw["reward"] = from_mapping(RewardWeights, args.reward)
     if training:
-        kw["perception_model"] = args.perception
+        kw.update(env_overrides(args, "perception_model"))
     return kw
 
 
@@ -334,16 +334,13 @@ def build_parser() -> argparse.ArgumentParser:
     add("--eval-s", type=float, default=8.0, help="evaluation episode length [s]")
     add("--checkpoint-every", type=int, default=20_000, help="env steps between checkpoints")
     add("--episode-s", type=float, default=8.0, help="training episode length [s]")
-    add("--preset", choices=("randomised", "paper"), default="randomised", help="env preset")
-    add("--noise", choices=tuple(NOISE_PRESETS), default="d405", help="depth error model")
-    add(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="perception of the TRAINING envs: depth + estimator (default) or the fast "
-        "stand-in (inspect_env.sensing.surrogate, about 6x the env steps/s, see `inspect-env "
-        "bench env`); evaluation always "
-        "uses the pipeline",
+    add_env_options(p, "preset", "noise")
+    add_env_option(
+        p,
+        "perception_model",
+        help="perception of the TRAINING envs: depth + estimator (pipeline) or the fast "
+        "stand-in (surrogate: inspect_env.sensing.surrogate, about 6x the env steps/s, see "
+        "`inspect-env bench env`); evaluation always uses the pipeline",
     )
     add(
         "--reward",

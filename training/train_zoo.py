@@ -38,6 +38,7 @@ from typing import Any
 import gymnasium as gym
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.envs.cli_options import add_env_option
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
@@ -68,7 +69,13 @@ def build_parser() -> argparse.ArgumentParser:
     add("--eval-episodes", type=int, default=10)
     add("--eval-every", type=int, default=50_000, help="env steps between evaluations")
     add("--eval-s", type=float, default=15.0, help="evaluation episode length [s]")
-    add("--eval-perception", choices=("surrogate", "pipeline"), default="surrogate")
+    add_env_option(
+        p,
+        "perception_model",
+        flag="--eval-perception",
+        default="surrogate",
+        help="perception of the evaluation (model selection) envs",
+    )
     add("--torch-threads", type=int, default=1)
     add("--out", type=Path, default=Path("runs/zoo"))
     add("--name", default="policy")

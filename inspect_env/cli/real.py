@@ -88,6 +88,8 @@ def bounded_float(name: str, ceiling: float, unit: str) -> Callable[[str], float
 
 
 def _bridge_parser() -> argparse.ArgumentParser:
+    from inspect_env.envs.cli_options import add_env_options
+
     p = argparse.ArgumentParser(
         prog="inspect-env bridge",
         description="Run a policy on a UR e-Series arm (or the loopback twin) through ur_rtde "
@@ -150,12 +152,7 @@ def _bridge_parser() -> argparse.ArgumentParser:
         help="a simulated scanning operator (the scan scenarios' raster) at MPS [m/s], "
         "drawn from --seed; instead of --keyboard",
     )
-    p.add_argument(
-        "--estimator",
-        choices=["raw", "fused"],
-        default="raw",
-        help="per-frame normal estimates (default) or the base-frame fused estimate",
-    )
+    add_env_options(p, "estimator")
     p.add_argument(
         "--servo",
         choices=["rtde", "moveit"],

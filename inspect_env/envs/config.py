@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
-from inspect_env.core.config import from_mapping, require
+from inspect_env.core.config import check_options, from_mapping, option, require
 from inspect_env.core.constants import CONTROLLER_PERIOD_S
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.task import CTRL_RATES_HZ, TASK, TaskSpec
@@ -15,8 +15,27 @@ from inspect_env.scene.operators import OperatorConfig
 from inspect_env.scene.surfaces import SURFACE_KINDS, SURFACE_REGISTRY
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 
-PRESETS = ("paper", "randomised")
-__all__ = ["CTRL_RATES_HZ", "EnvConfig", "RewardWeights", "make_config", "paper_overrides"]
+# The typed choices: each ``Literal`` is the field's type, its tuple the valid values.
+Preset = Literal["paper", "randomised"]
+PRESETS: tuple[Preset, ...] = get_args(Preset)
+Estimator = Literal["raw", "fused"]
+ESTIMATORS: tuple[Estimator, ...] = get_args(Estimator)
+PerceptionModel = Literal["pipeline", "surrogate"]
+PERCEPTION_MODELS: tuple[PerceptionModel, ...] = get_args(PerceptionModel)
+DepthSource = Literal["auto", "render", "raycast"]
+DEPTH_SOURCES: tuple[DepthSource, ...] = get_args(DepthSource)
+
+__all__ = [
+    "CTRL_RATES_HZ",
+    "DEPTH_SOURCES",
+    "ESTIMATORS",
+    "PERCEPTION_MODELS",
+    "PRESETS",
+    "EnvConfig",
+    "RewardWeights",
+    "make_config",
+    "paper_overrides",
+]
 
 
 @dataclass(frozen=True)
@@ -49,88 +68,98 @@ class RewardWeights:
     operator_tracking: float = -1.0
 
 
-def _require_range(name: str, value: Any, low: float = -math.inf, high: float = math.inf) -> None:
-    """``value`` is a (lo, hi) pair of numbers with low <= lo <= hi <= high, or ConfigError."""
-    ok = (
-        isinstance(value, tuple | list)
-        and len(value) == 2
-        and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
-    )
-    require(ok, f"{name} must be a (low, high) pair of numbers, got {value!r}")
-    require(
-        low <= value[0] <= value[1] <= high,
-        f"{name} must satisfy {low} <= low <= high <= {high}, got {tuple(value)}",
-    )
-
-
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything an episode depends on. Presets: ``paper`` (flat plane, the paper's set-up)
-    and ``randomised`` (every surface kind, camera error terms, servo and mount errors)."""
+    and ``randomised`` (every surface kind, camera error terms, servo and mount errors).
 
-    preset: str = "randomised"
+    Each field declared with :func:`~inspect_env.core.config.option` carries its range, units
+    and help; ``__post_init__`` checks them (``check_options``), the CLIs offer them
+    (``cli_options``) and the sweep takes its ranges from them (module docstring).
+    """
+
+    preset: Preset = option("randomised", help="scene preset", choices=PRESETS)
     surface_kinds: tuple[str, ...] = SURFACE_KINDS
-    plane_tilt_deg: tuple[float, float] = (0.0, 60.0)
-    radius_m: tuple[float, float] | None = None  # curved kinds' radius range (None: theirs)
-    initial_error_deg: tuple[float, float] = (5.0, 45.0)
-    roll_deg: tuple[float, float] = (-30.0, 30.0)
-    anchor_jitter_m: float = 0.06
+    plane_tilt_deg: tuple[float, float] = option(
+        (0.0, 60.0), help="plane tilt", units="deg", low=0.0, high=75.0, pair=True
+    )
+    radius_m: tuple[float, float] | None = option(
+        None, help="curved kinds' radius range (None: each kind's own)", units="m", low=0.02,
+        high=2.0, pair=True, optional=True,
+    )  # fmt: skip
+    initial_error_deg: tuple[float, float] = option(
+        (5.0, 45.0), help="start error", units="deg", low=0.0, high=80.0,
+        pair=True,
+    )  # fmt: skip
+    roll_deg: tuple[float, float] = option(
+        (-30.0, 30.0), help="camera roll", units="deg", pair=True
+    )
+    anchor_jitter_m: float = option(
+        0.06, help="jitter of the surface anchor", units="m", low=0.0, high=0.2
+    )
     standoff_m: float = TASK.standoff_m  # the task's (core.task), here and in .task
-    ctrl_hz: int = TASK.ctrl_hz
-    sim_dt_s: float = 0.002
-    perception_latency_frames: int = 1
+    ctrl_hz: int = TASK.ctrl_hz  # valid: CTRL_RATES_HZ (TaskSpec checks it)
+    sim_dt_s: float = option(
+        0.002, help="physics step", units="s", low=0.0, high=CONTROLLER_PERIOD_S, low_open=True
+    )
+    perception_latency_frames: int = option(
+        1, help="frames between capture and estimate", low=0, integer=True
+    )
     resolution: tuple[int, int] = (424, 240)
-    noise: str = "d405"
-    randomise_noise: bool = True  # scale each error term by U(0.5, 1.5) per episode
-    # multiplies the scales of the random error terms (axial, correlated, systematic, flying
-    # pixels, holes) on top of the preset and the per-episode draw; for sweeps of sensor quality
-    noise_scale: float = 1.0
-    servo_latency_s: tuple[float, float] = (0.0, 0.02)
-    servo_gain: tuple[float, float] = (0.95, 1.05)
-    mount_error_deg: float = 0.3  # camera-mount rotation error unknown to the controller
-    mount_error_m: float = 0.002
-    servo_acceleration: float = 1.0  # speedL a [m/s^2, rad/s^2]
+    noise: str = option(
+        "d405", help="camera depth error model (d405-no-systematic: without the per-episode "
+        "calibration error, for ablations)", choices=tuple(NOISE_PRESETS),
+    )  # fmt: skip
+    randomise_noise: bool = option(True, help="scale each error term by U(0.5, 1.5) per episode")
+    noise_scale: float = option(
+        1.0, help="multiplies the random depth error terms", low=0.0, high=10.0
+    )  # the axial, correlated, systematic, flying-pixel and hole scales, after the episode draw
+    servo_latency_s: tuple[float, float] = option(
+        (0.0, 0.02), help="speedL servo latency", units="s", low=0.0, high=0.2,
+        pair=True,
+    )  # fmt: skip
+    servo_gain: tuple[float, float] = option(
+        (0.95, 1.05), help="speedL servo gain", low=0.5, high=1.5, pair=True
+    )
+    mount_error_deg: float = option(
+        0.3, help="camera-mount rotation error unknown to the controller", units="deg", low=0.0,
+        high=10.0,
+    )  # fmt: skip
+    mount_error_m: float = option(
+        0.002, help="camera-mount offset error unknown to the controller", units="m", low=0.0,
+        high=0.05,
+    )  # fmt: skip
+    servo_acceleration: float = option(
+        1.0, help="speedL acceleration a", units="m/s^2, rad/s^2", low=0.0, high=math.inf,
+        low_open=True,
+    )  # fmt: skip
     v_max_mps: float = TASK.v_max_mps  # camera speed limit (speed_violation term)
-    include_depth: bool = True
-    depth_source: str = "auto"  # "render" | "raycast" (ROI only, fast) | "auto"
-    estimator: str = "raw"  # "raw" per-frame estimates | "fused" (inspect_env.perception.fusion)
-    # "pipeline": depth (rendered or ray-cast) + estimate_normal; "surrogate": the fast stand-in
-    # of inspect_env.sensing.surrogate (image-free only)
-    perception_model: str = "pipeline"
+    include_depth: bool = option(True, help="the depth image in the observation")
+    depth_source: DepthSource = option(
+        "auto", help="depth of the perception: the full-frame render, the ray-cast ROI (fast) "
+        "or auto (ray cast unless the image is observed)", choices=DEPTH_SOURCES,
+    )  # fmt: skip
+    estimator: Estimator = option(
+        "raw", help="per-frame normal estimates (raw) or the base-frame fused estimate "
+        "(inspect_env.perception.fusion)", choices=ESTIMATORS,
+    )  # fmt: skip
+    perception_model: PerceptionModel = option(
+        "pipeline", help="depth (rendered or ray-cast) + estimator (pipeline) or the fast "
+        "stand-in of inspect_env.sensing.surrogate (surrogate, image-free only)",
+        choices=PERCEPTION_MODELS, flag="--perception",
+    )  # fmt: skip
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)  # the estimator's
-    lost_view_timeout_s: float = 1.0
+    lost_view_timeout_s: float = option(
+        1.0, help="time without a view of the surface that ends the episode", units="s",
+        low=0.0, high=math.inf, low_open=True,
+    )  # fmt: skip
     terminate_on_lost_view: bool = True
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self) -> None:
-        require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
-        for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
-            _require_range(name, getattr(self, name))
-        _require_range("servo_latency_s", self.servo_latency_s, low=0.0, high=0.2)
-        _require_range("servo_gain", self.servo_gain, low=0.5, high=1.5)
-        require(
-            0 < self.sim_dt_s <= CONTROLLER_PERIOD_S,
-            f"sim_dt_s must lie in (0, {CONTROLLER_PERIOD_S}] s (the UR servo period), "
-            f"got {self.sim_dt_s!r}",
-        )
-        require(
-            0 <= self.mount_error_deg <= 10,
-            f"mount_error_deg must lie in [0, 10] deg, got {self.mount_error_deg!r}",
-        )
-        require(
-            0 <= self.mount_error_m <= 0.05,
-            f"mount_error_m must lie in [0, 0.05] m, got {self.mount_error_m!r}",
-        )
-        require(
-            0 <= self.anchor_jitter_m <= 0.2,
-            f"anchor_jitter_m must lie in [0, 0.2] m, got {self.anchor_jitter_m!r}",
-        )
-        require(
-            math.isfinite(self.servo_acceleration) and self.servo_acceleration > 0,
-            f"servo_acceleration must be > 0 m/s^2, got {self.servo_acceleration!r}",
-        )
+        check_options(self)
         self.task  # noqa: B018  (TaskSpec checks v_max, standoff, rate and workspace)
         kinds = self.surface_kinds
         require(
@@ -143,37 +172,6 @@ class EnvConfig:
         )
         bad = [k for k in kinds if k not in SURFACE_REGISTRY]
         require(not bad, f"unknown surface kinds {bad}; valid: {', '.join(SURFACE_REGISTRY)}")
-        require(self.noise in NOISE_PRESETS, f"noise must be one of {tuple(NOISE_PRESETS)}")
-        require(self.estimator in ("raw", "fused"), "estimator must be 'raw' or 'fused'")
-        require(
-            self.depth_source in ("auto", "render", "raycast"),
-            "depth_source must be 'auto', 'render' or 'raycast'",
-        )
-        lo, hi = self.initial_error_deg
-        require(
-            0 <= lo <= hi <= 80, f"initial_error_deg must satisfy 0 <= lo <= hi <= 80, got {lo, hi}"
-        )
-        require(
-            0 <= self.plane_tilt_deg[0] <= self.plane_tilt_deg[1] <= 75, "plane_tilt_deg in [0, 75]"
-        )
-        if self.radius_m is not None:
-            r_lo, r_hi = self.radius_m
-            require(
-                0.02 <= r_lo <= r_hi <= 2.0,
-                f"radius_m must be 0.02 <= lo <= hi <= 2 m, got {r_lo, r_hi}",
-            )
-        require(self.perception_latency_frames >= 0, "perception_latency_frames must be >= 0")
-        require(
-            isinstance(self.noise_scale, int | float) and 0 <= self.noise_scale <= 10,
-            f"noise_scale must be a number in [0, 10], got {self.noise_scale!r}",
-        )
-        require(
-            self.sim_dt_s > 0 and self.lost_view_timeout_s > 0, "sim_dt_s, lost_view_timeout_s > 0"
-        )
-        require(
-            self.perception_model in ("pipeline", "surrogate"),
-            f"perception_model must be 'pipeline' or 'surrogate', got {self.perception_model!r}",
-        )
         if self.include_depth and self.perception_model == "surrogate":
             raise ConfigError(
                 "perception_model 'surrogate' makes no depth image: use include_depth=False"

@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.frames import make_T, pose_to_T, rotvec_to_matrix
 from inspect_env.core.task import TASK
+from inspect_env.envs.config import ESTIMATORS
 from inspect_env.envs.observation import ObservationConfig, build_observation, observation_space
 from inspect_env.perception.estimator import NormalEstimate
 from inspect_env.perception.fusion import NormalFusion
@@ -61,8 +62,8 @@ class RealInspectEnv(gym.Env):
         dry_run: bool = False,
         estimator: str = "raw",
     ) -> None:
-        if estimator not in ("raw", "fused"):
-            raise ConfigError(f"estimator must be 'raw' or 'fused', got {estimator!r}")
+        if estimator not in ESTIMATORS:
+            raise ConfigError(f"estimator must be one of {ESTIMATORS}, got {estimator!r}")
         self.arm, self.camera = arm, camera
         self._fusion = NormalFusion() if estimator == "fused" else None
         self._estimate: NormalEstimate | None = None

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from inspect_env.core.config import require
+from inspect_env.core.config import check_options, option, require
 from inspect_env.core.errors import ConfigError
 
 OPERATOR_KINDS = ("none", "scan", "human")
@@ -33,7 +33,7 @@ class OperatorConfig:
     """Parameters of the simulated operators (SI units)."""
 
     kind: str = "none"
-    speed_mps: float = 0.02
+    speed_mps: float = option(0.02, help="scanning operator speed", units="m/s", low=0.0)
     leg_s: float = 4.0
     roll_rate_hz: float = 0.1
     roll_speed_radps: float = 0.3
@@ -45,7 +45,8 @@ class OperatorConfig:
     def __post_init__(self) -> None:
         if self.kind not in OPERATOR_KINDS:
             raise ConfigError(f"unknown operator {self.kind!r}; valid: {', '.join(OPERATOR_KINDS)}")
-        require(self.speed_mps >= 0 and self.leg_s > 0, "speed_mps must be >= 0 and leg_s > 0")
+        check_options(self)
+        require(self.leg_s > 0, f"leg_s must be > 0 s, got {self.leg_s!r}")
 
 
 class Operator:
