@@ -61,7 +61,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.controllers.admittance import AdmittanceConfig
-from inspect_env.controllers.policy import AdmittancePolicy, Observation
+from inspect_env.controllers.law_wrapper import AdmittanceWrapper
+from inspect_env.controllers.policy import Observation
 from inspect_env.core.config import require
 from inspect_env.core.frames import alignment_error, cross3, pose_to_T, skew
 from inspect_env.core.task import TASK
@@ -209,8 +210,10 @@ def _estimate_of(obs: Observation) -> NormalEstimate:
     return NormalEstimate(n / norm, p, ratio, rms_mm * 1e-3, int(round(kpts * 1000)), True)
 
 
-class CurvatureFeedforwardPolicy:
-    """The paper's law plus the curvature feed-forward of the module docstring (a ``Policy``).
+class CurvatureFeedforwardPolicy(AdmittanceWrapper):
+    """The paper's law plus the curvature feed-forward of the module docstring (a ``Policy``;
+    ``f``: the error of the fused surface while the operator moves the camera, ``g``: the
+    feed-forward and the standoff hold added to the law's twist, ``controllers/law_wrapper``).
 
     ``last_output`` is the law's own output (its torque for the harness); ``last_feedforward``
     the rotation [rad/s, cam] added this step, ``last_reason`` why it is 0 when it is.
@@ -222,27 +225,24 @@ class CurvatureFeedforwardPolicy:
         ctrl_dt_s: float = 1.0 / 30.0,
         curvature: CurvatureConfig | None = None,
     ) -> None:
-        self.inner = AdmittancePolicy(config, ctrl_dt_s)
+        super().__init__(config, ctrl_dt_s)
         self.cfg = curvature or CurvatureConfig()
-        self.ctrl_dt_s = float(ctrl_dt_s)
         self.fusion = NormalFusion(self.cfg.fusion)
         self._inv_scale = 1.0 / TASK.action_scale
         self.reset()
 
-    @property
-    def last_output(self):
-        return self.inner.last_output
-
-    def reset(self) -> None:
-        self.inner.reset()
+    def reset_state(self) -> None:
         self.fusion.reset()
         self._poses: deque[F] = deque(maxlen=self.cfg.latency_frames + 1)
         self._step = 0
         self._standoff_ref_m = math.nan
         self.last_feedforward = np.zeros(3)
         self.last_reason = "no frame yet"
+        self._now: tuple[F, tuple[NormalEstimate, FusedEstimate] | None] | None = None
 
-    def act(self, observation: Observation) -> NDArray[np.float32]:
+    def law_observation(self, observation: Observation) -> Observation:
+        """Fuse this frame; the law aligns on the fused surface now where ``error_source``
+        says so. Keeps the pose and the surface now for :meth:`command`."""
         T_now = pose_to_T(np.asarray(observation["tcp_pose_base"], dtype=float))
         self._poses.append(T_now)
         t_now = self._step * self.ctrl_dt_s
@@ -251,13 +251,21 @@ class CurvatureFeedforwardPolicy:
         t_cap = t_now - (len(self._poses) - 1) * self.ctrl_dt_s
         fused = self.fusion.update(raw, self._poses[0], t_cap) if raw.valid else None
         surface = self._surface_now(fused, T_now, t_now)
+        self._now = (T_now, surface)
         obs = dict(observation)
         if surface is not None and self._fused_error(observation):
             obs["error_cam"] = alignment_error(surface[0].normal).astype(np.float32)
             obs["perception_valid"] = np.ones(1, np.float32)
-        self.inner.act(obs)
+        return obs
+
+    def command(
+        self, observation: Observation, law_observation: Observation, action: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        """The law's twist plus the feed-forward (none without a usable surface)."""
         out = self.inner.last_output
-        assert out is not None  # set by every act
+        if out is None or self._now is None:
+            raise RuntimeError("command() before the law stepped")  # act() always sets both
+        T_now, surface = self._now
         twist = out.twist_cam.copy()
         if surface is not None:
             twist = self._feedforward(twist, surface, T_now, observation)

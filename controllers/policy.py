@@ -30,6 +30,18 @@ ErrorRate = Literal["model", "difference"]
 REQUIRED_KEYS: tuple[str, ...] = ("error_cam", "perception_valid", "operator_cmd")
 
 
+def env_ctrl_dt_s(env: Any, options: Mapping[str, Any]) -> float:
+    """``env.unwrapped.cfg.ctrl_dt_s`` [s] of an ``InspectSurfaceEnv`` (wrapped or not), for a
+    policy's ``for_env``; ``ActionError`` if ``env`` has none or ``options`` sets it too."""
+    cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
+    dt = getattr(cfg, "ctrl_dt_s", None)
+    if dt is None:
+        raise ActionError(f"{env!r} has no cfg.ctrl_dt_s: not an InspectSurfaceEnv")
+    if "ctrl_dt_s" in options:
+        raise ActionError("for_env takes ctrl_dt_s from the env; do not pass it")
+    return float(dt)
+
+
 @runtime_checkable
 class Policy(Protocol):
     """Anything that maps an observation to an action: ``a = pi(o)``.
@@ -91,13 +103,7 @@ class AdmittancePolicy:
         """The policy for ``env`` (an ``InspectSurfaceEnv``, wrapped or not), at the env's
         control period ``env.unwrapped.cfg.ctrl_dt_s`` [s], so a 60 or 90 Hz env is not driven
         by a 30 Hz law; ``options`` as for the constructor (``ctrl_dt_s`` excepted)."""
-        cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
-        dt = getattr(cfg, "ctrl_dt_s", None)
-        if dt is None:
-            raise ActionError(f"{env!r} has no cfg.ctrl_dt_s: not an InspectSurfaceEnv")
-        if "ctrl_dt_s" in options:
-            raise ActionError("for_env takes ctrl_dt_s from the env; do not pass it")
-        return cls(config, dt, **options)
+        return cls(config, env_ctrl_dt_s(env, options), **options)
 
     @property
     def config(self) -> AdmittanceConfig:

@@ -35,7 +35,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.controllers.admittance import AdmittanceConfig
-from inspect_env.controllers.policy import AdmittancePolicy, Observation
+from inspect_env.controllers.law_wrapper import AdmittanceWrapper
+from inspect_env.controllers.policy import Observation
 from inspect_env.core.config import require
 from inspect_env.core.constants import ACTION_LINEAR_SCALE_MPS
 from inspect_env.core.frames import alignment_error, rotvec_to_matrix
@@ -76,8 +77,10 @@ def fit_range_bias(n_base: F, z_m: F, R_base_cam: F) -> tuple[F, F]:
     return n0 / np.linalg.norm(n0), c
 
 
-class RangeCalibratedPolicy:
-    """``AdmittancePolicy`` with the calibration dip of the module docstring (a ``Policy``)."""
+class RangeCalibratedPolicy(AdmittanceWrapper):
+    """``AdmittancePolicy`` with the calibration dip of the module docstring (a ``Policy``;
+    ``f``: the normal corrected by the fitted bias, ``g``: the dip along the optical axis,
+    ``controllers/law_wrapper``)."""
 
     def __init__(
         self,
@@ -85,17 +88,11 @@ class RangeCalibratedPolicy:
         ctrl_dt_s: float = 1.0 / 30.0,
         calibration: RangeCalibrationConfig | None = None,
     ) -> None:
-        self.inner = AdmittancePolicy(config, ctrl_dt_s)
+        super().__init__(config, ctrl_dt_s)
         self.cal = calibration or RangeCalibrationConfig()
-        self.ctrl_dt_s = float(ctrl_dt_s)
         self.reset()
 
-    @property
-    def last_output(self):
-        return self.inner.last_output
-
-    def reset(self) -> None:
-        self.inner.reset()
+    def reset_state(self) -> None:
         self.phase = "align"  # align -> dip_in -> dip_out -> track
         self.calibrated = False
         self.bias_per_m: F | None = None  # c, camera frame [1/m]
@@ -104,11 +101,14 @@ class RangeCalibratedPolicy:
         self._prev_R: F | None = None
         self._samples: list[tuple[F, float, F]] = []  # (R n_cam, Z, R)
         self._phase_steps = 0  # steps in the current dip phase (bounded: see _leg_limit)
+        self._frame = (False, math.nan)  # this step's (valid, range Z [m]), for command()
 
-    def act(self, observation: Observation) -> NDArray[np.float32]:
+    def law_observation(self, observation: Observation) -> Observation:
+        """Collect the dip's samples; the normal corrected once the bias is fitted."""
         obs = dict(observation)
         valid = float(np.asarray(obs["perception_valid"]).reshape(-1)[0]) > 0.5
         z = float(np.asarray(obs["pivot_cam"], dtype=float)[2]) if valid else math.nan
+        self._frame = (valid, z)
         R_now = rotvec_to_matrix(np.asarray(obs["tcp_pose_base"], dtype=float)[3:6])
         R_capture, self._prev_R = (self._prev_R if self._prev_R is not None else R_now), R_now
         if self.phase != "track" and np.any(np.asarray(obs["operator_cmd"])):
@@ -117,10 +117,16 @@ class RangeCalibratedPolicy:
             n_base = R_capture @ np.asarray(obs["normal_cam"], dtype=float)
             self._samples.append((n_base, z, R_capture))
         if self.bias_per_m is not None and valid:
-            obs = self._corrected(obs, z)
-        action = self.inner.act(obs)
+            obs = self._corrected(obs, z, self.bias_per_m)
+        return obs
+
+    def command(
+        self, observation: Observation, law_observation: Observation, action: NDArray[np.float32]
+    ) -> NDArray[np.float32]:
+        """The law's action; during the dip, with the motion along the axis added."""
+        valid, z = self._frame
         if self.phase == "align":
-            self._watch_convergence(obs, valid, z)
+            self._watch_convergence(dict(law_observation), valid, z)
             return action
         if self.phase not in ("dip_in", "dip_out"):
             return action
@@ -164,9 +170,9 @@ class RangeCalibratedPolicy:
         if math.degrees(float(np.linalg.norm(c)) * self._far_m) <= self.cal.max_bias_deg:
             self.bias_per_m, self.calibrated = c, True
 
-    def _corrected(self, obs: dict, z: float) -> dict:
-        assert self.bias_per_m is not None
-        n = np.asarray(obs["normal_cam"], dtype=float) - z * self.bias_per_m
+    @staticmethod
+    def _corrected(obs: dict, z: float, bias_per_m: F) -> dict:
+        n = np.asarray(obs["normal_cam"], dtype=float) - z * bias_per_m
         n /= np.linalg.norm(n)
         obs["normal_cam"] = n.astype(np.float32)
         obs["error_cam"] = alignment_error(n).astype(np.float32)
