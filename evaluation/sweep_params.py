@@ -22,7 +22,7 @@ from inspect_env.controllers.admittance import AdmittanceConfig
 from inspect_env.core.config import Option, options_of
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.task import TASK
-from inspect_env.envs.config import EnvConfig
+from inspect_env.envs.config import EnvConfig, declared_option
 
 
 @dataclass(frozen=True)
@@ -96,12 +96,9 @@ def declared(target: str, key: str, narrower_high: float | None = None, why: str
 
 
 def _option(cls: type, key: str) -> Option:
-    """The declared option of the (dotted) field ``key`` of config class ``cls``."""
-    head, _, rest = key.partition(".")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    if rest:
-        return _option(type(fields[head].default_factory()), rest)  # type: ignore[misc]
-    return options_of(cls)[head]
+    """The declared option of field ``key`` of ``AdmittanceConfig`` or of ``EnvConfig`` (a
+    flat key or a dotted group field there)."""
+    return declared_option(key) if cls is EnvConfig else options_of(cls)[key]
 
 
 PARAMS: Mapping[str, SweepParam] = MappingProxyType({p.name: p for p in (

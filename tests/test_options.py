@@ -15,8 +15,12 @@ from inspect_env.envs import cli_options as CO
 from inspect_env.envs.config import (
     DEPTH_SOURCES,
     ESTIMATORS,
+    FLAT_KEYS,
     PERCEPTION_MODELS,
     EnvConfig,
+    NoiseOptions,
+    ServoOptions,
+    declared_option,
     make_config,
 )
 from inspect_env.evaluation import sweep_params as SP
@@ -30,25 +34,30 @@ def _outside(opt: Option) -> float:
     return opt.low if opt.low_open else opt.low - 1.0
 
 
+ENV_NAMES = [*options_of(EnvConfig), *FLAT_KEYS, "operator.speed_mps"]
 RANGED = [
     (name, opt)
-    for cls in (EnvConfig, AdmittanceConfig)
-    for name, opt in options_of(cls).items()
+    for name, opt in [(n, declared_option(n)) for n in ENV_NAMES]
+    + list(options_of(AdmittanceConfig).items())
     if not opt.choices and (math.isfinite(opt.low) or math.isfinite(opt.high))
 ]
 
 
 @pytest.mark.parametrize(("name", "opt"), RANGED, ids=[n for n, _ in RANGED])
 def test_a_value_outside_a_declared_range_is_refused_naming_the_field(name, opt):
-    cls = EnvConfig if name in options_of(EnvConfig) else AdmittanceConfig
     bad = _outside(opt)
     value = (bad, bad) if opt.pair else bad
-    with pytest.raises(ConfigError, match=name):
-        cls(**{name: value})
+    with pytest.raises(ConfigError, match=name.rpartition(".")[2]):
+        if name in options_of(AdmittanceConfig):
+            AdmittanceConfig(**{name: value})
+        elif name == "operator.speed_mps":
+            make_config("randomised", operator={"speed_mps": value})
+        else:
+            make_config("randomised", **{name: value})
 
 
 def test_declared_choices_are_the_typed_tuples_and_the_registry():
-    declared = options_of(EnvConfig)
+    declared = {n: declared_option(n) for n in ENV_NAMES}
     assert declared["estimator"].choices == ESTIMATORS == ("raw", "fused")
     assert declared["perception_model"].choices == PERCEPTION_MODELS == ("pipeline", "surrogate")
     assert declared["depth_source"].choices == DEPTH_SOURCES
@@ -186,6 +195,43 @@ def test_sweep_ranges_are_the_declared_ones_or_narrower():
         assert p.option.pair == opt.pair and p.option.integer == opt.integer
     assert SP.PARAMS["mount_error_deg"].option.high == 5.0  # narrowed, and says so
     assert "(here <= 5)" in SP.PARAMS["mount_error_deg"].doc
-    assert SP.PARAMS["noise_scale"].option.high == options_of(EnvConfig)["noise_scale"].high
+    assert SP.PARAMS["noise_scale"].option.high == declared_option("noise_scale").high
     with pytest.raises(ConfigError, match="above its valid"):
         SP.declared("env", "noise_scale", 20.0)
+
+
+# --- nested groups and the flat keys -------------------------------------------------------------
+def test_flat_keys_and_their_groups_give_the_same_config():
+    flat = make_config("paper", servo_gain=(0.9, 1.1), noise="ideal", noise_scale=2.0,
+                       estimator="fused", include_depth=False, depth_source="raycast")  # fmt: skip
+    nested = make_config(
+        "paper",
+        servo={"gain": (0.9, 1.1)},  # merged onto the paper preset's servo (no latency)
+        depth_noise={"preset": "ideal", "scale": 2.0},
+        sensing={"estimator": "fused"},
+        observation={"include_depth": False, "depth_source": "raycast"},
+    )
+    assert flat == nested
+    assert flat.servo == ServoOptions(latency_s=(0.0, 0.0), gain=(0.9, 1.1))
+    assert flat.depth_noise == NoiseOptions("ideal", randomise=False, scale=2.0)
+    for key, (group, sub) in FLAT_KEYS.items():  # the flat spellings read through
+        assert getattr(flat, key) == getattr(getattr(flat, group), sub)
+    assert make_config("randomised", servo=ServoOptions()).servo_gain == (0.95, 1.05)
+
+
+def test_a_flat_key_that_disagrees_with_its_group_is_refused():
+    with pytest.raises(ConfigError, match=r"noise='ideal' disagrees with depth_noise.preset"):
+        make_config("randomised", noise="ideal", depth_noise={"preset": "d405"})
+    with pytest.raises(ConfigError, match="servo_gain=.* disagrees with servo.gain"):
+        make_config("randomised", servo_gain=(0.9, 1.0), servo=ServoOptions())
+    agreed = make_config("randomised", noise="d405", depth_noise=NoiseOptions(scale=3.0))
+    assert agreed.depth_noise.scale == 3.0
+
+
+def test_unknown_keys_list_the_fields_and_the_flat_keys():
+    with pytest.raises(ConfigError, match="valid options: preset.*flat keys: servo_latency_s"):
+        make_config("randomised", servo_gian=(1, 1))
+    with pytest.raises(ConfigError, match="unknown ServoOptions option.*valid options: latency_s"):
+        make_config("randomised", servo={"latency": (0, 0)})
+    with pytest.raises(ConfigError, match="servo must be a ServoOptions"):
+        make_config("randomised", servo=(0.0, 0.0))

@@ -151,7 +151,8 @@ def options_of(cls: type) -> dict[str, Option]:
     return {f.name: f.metadata["option"] for f in dataclasses.fields(cls) if "option" in f.metadata}
 
 
-def check_options(cfg: Any) -> None:
-    """Check every declared option of ``cfg`` against its :class:`Option` (``ConfigError``)."""
+def check_options(cfg: Any, names: Mapping[str, str] | None = None) -> None:
+    """Check every declared option of ``cfg`` against its :class:`Option` (``ConfigError``);
+    ``names``: a field's name in the messages where it is not the field's own."""
     for name, opt in options_of(type(cfg)).items():
-        opt.check(name, getattr(cfg, name))
+        opt.check((names or {}).get(name, name), getattr(cfg, name))

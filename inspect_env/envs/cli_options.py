@@ -19,23 +19,18 @@ out of its declared range is refused by argparse with the range (exit 2, before 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
-from inspect_env.core.config import Option, options_of
-from inspect_env.core.errors import ConfigError
-from inspect_env.envs.config import EnvConfig
+from inspect_env.core.config import Option
+from inspect_env.envs.config import declared_field, declared_option
 
 _NO_DEFAULT = object()
 
 
 def env_option(name: str) -> Option:
-    """The declared option of ``EnvConfig`` field ``name`` (``ConfigError`` lists them)."""
-    declared = options_of(EnvConfig)
-    if name not in declared:
-        raise ConfigError(f"no declared EnvConfig option {name!r}; valid: {', '.join(declared)}")
-    return declared[name]
+    """The declared option of ``EnvConfig`` option ``name`` (a field or a flat key)."""
+    return declared_option(name)
 
 
 def flag_of(name: str) -> str:
@@ -49,7 +44,7 @@ def dest_of(name: str, flag: str | None = None) -> str:
 
 
 def _default(name: str) -> Any:
-    return {f.name: f for f in dataclasses.fields(EnvConfig)}[name].default
+    return declared_field(name).default
 
 
 def _number(opt: Option, flag: str):

@@ -1,12 +1,49 @@
-"""Configuration of ``InspectSurfaceEnv``: one frozen dataclass, presets, reward weights."""
+"""Configuration of ``InspectSurfaceEnv``: one frozen dataclass, presets, reward weights.
+
+``EnvConfig`` holds the scene's fields and nested groups, each a frozen config of its own:
+``servo`` (:class:`ServoOptions`), ``depth_noise`` (:class:`NoiseOptions`), ``observation``
+(:class:`ObservationOptions`), ``sensing`` (:class:`SensingOptions`), ``operator``,
+``perception`` (the estimator's) and ``reward``. :func:`make_config` (what ``gym.make`` and
+``InspectSurfaceEnv(**options)`` call) takes fields, groups (a config, or a mapping of its
+fields merged onto the preset's) and the flat keys of ``FLAT_KEYS`` that predate the groups
+(``noise="ideal"``, ``servo_gain=(0.9, 1.1)``, ...), which also read through as properties
+(``cfg.noise``). Unknown keys are refused with the valid ones; a flat key that disagrees with
+its group given in the same call is refused.
+
+Adding an option (one declaration; validation, the CLIs and the sweep read it):
+
+1. Declare it where it belongs, in a group or in ``EnvConfig``, with its range::
+
+       depth_obs_size: tuple[int, int] | None = option(
+           None, help="size of the observed depth image", units="px", low=8, high=424,
+           pair=False, optional=True,
+       )
+
+   :func:`~inspect_env.core.config.option` takes ``help``, ``units``, ``low``/``high``
+   (``low_open``), ``integer``, ``choices`` (a typed choice: a ``Literal`` and its tuple from
+   ``get_args``, as ``Estimator``/``ESTIMATORS`` below), ``pair`` (a ``(lo, hi)`` range drawn
+   per episode), ``optional`` (``None`` valid) and ``flag`` (its CLI flag, else ``--name``).
+   ``check_options`` in ``__post_init__`` checks the range; checks across fields go in a small
+   ``_check_<topic>(self)`` helper called from ``__post_init__``. Keep new fields in their own
+   block (a comment naming the feature), so parallel additions merge as separate hunks.
+2. A command line that offers it: ``add_env_options(parser, "depth_obs_size")`` and
+   ``env_overrides(args, "depth_obs_size")`` (:mod:`inspect_env.envs.cli_options`).
+3. A sweep over it: one ``declared("env", "depth_obs_size")`` line in
+   ``evaluation/sweep_params.py`` (with a narrower range and why, if the valid one is too wide).
+4. A new group: a frozen dataclass whose ``__post_init__`` calls ``check_options``, a field
+   ``name: Group = field(default_factory=Group)`` on ``EnvConfig`` and an entry in ``GROUPS``
+   (so a mapping is accepted); flat aliases only for keys that already exist.
+"""
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
-from inspect_env.core.config import check_options, from_mapping, option, require
+from inspect_env.core.config import Option, check_options, from_mapping, option, options_of, require
 from inspect_env.core.constants import CONTROLLER_PERIOD_S
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.task import CTRL_RATES_HZ, TASK, TaskSpec
@@ -31,8 +68,16 @@ __all__ = [
     "ESTIMATORS",
     "PERCEPTION_MODELS",
     "PRESETS",
+    "FLAT_KEYS",
+    "GROUPS",
     "EnvConfig",
+    "NoiseOptions",
+    "ObservationOptions",
     "RewardWeights",
+    "SensingOptions",
+    "ServoOptions",
+    "declared_field",
+    "declared_option",
     "make_config",
     "paper_overrides",
 ]
@@ -66,6 +111,109 @@ class RewardWeights:
     speed_violation: float = -50.0
     standoff: float = -5.0
     operator_tracking: float = -1.0
+
+
+# --- nested option groups (each a frozen config; flat gym.make keys map into them, FLAT_KEYS) -
+@dataclass(frozen=True)
+class ServoOptions:
+    """The simulated speedL servo, drawn per episode (``scene.episode``): latency and tracking
+    gain as ``(lo, hi)`` ranges, the acceleration ``a`` of every ``speedL``."""
+
+    latency_s: tuple[float, float] = option(
+        (0.0, 0.02), help="speedL servo latency", units="s", low=0.0, high=0.2, pair=True
+    )
+    gain: tuple[float, float] = option(
+        (0.95, 1.05), help="speedL servo gain", low=0.5, high=1.5, pair=True
+    )
+    acceleration: float = option(
+        1.0, help="speedL acceleration a", units="m/s^2, rad/s^2", low=0.0, low_open=True
+    )
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("servo"))
+
+
+@dataclass(frozen=True)
+class NoiseOptions:
+    """The camera's depth error model: a preset of ``sensing.depth_noise``, its random error
+    terms' scales drawn per episode (``randomise``), all times ``scale``."""
+
+    preset: str = option(
+        "d405", help="camera depth error model (d405-no-systematic: without the per-episode "
+        "calibration error, for ablations)", choices=tuple(NOISE_PRESETS), flag="--noise",
+    )  # fmt: skip
+    randomise: bool = option(True, help="scale each error term by U(0.5, 1.5) per episode")
+    # the axial, correlated, systematic, flying-pixel and hole scales, after the episode draw
+    scale: float = option(1.0, help="multiplies the random depth error terms", low=0.0, high=10.0)
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("depth_noise"))
+
+
+@dataclass(frozen=True)
+class ObservationOptions:
+    """What the policy observes and where the perception's depth comes from."""
+
+    include_depth: bool = option(True, help="the depth image in the observation")
+    depth_source: DepthSource = option(
+        "auto", help="depth of the perception: the full-frame render, the ray-cast ROI (fast) "
+        "or auto (ray cast unless the image is observed)", choices=DEPTH_SOURCES,
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("observation"))
+        if self.include_depth and self.depth_source == "raycast":
+            raise ConfigError(
+                "include_depth needs the full frame: use depth_source 'render' or 'auto'"
+            )
+
+
+@dataclass(frozen=True)
+class SensingOptions:
+    """How the surface normal is estimated: the perception model and the estimator."""
+
+    model: PerceptionModel = option(
+        "pipeline", help="depth (rendered or ray-cast) + estimator (pipeline) or the fast "
+        "stand-in of inspect_env.sensing.surrogate (surrogate, image-free only)",
+        choices=PERCEPTION_MODELS, flag="--perception",
+    )  # fmt: skip
+    estimator: Estimator = option(
+        "raw", help="per-frame normal estimates (raw) or the base-frame fused estimate "
+        "(inspect_env.perception.fusion)", choices=ESTIMATORS, flag="--estimator",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("sensing"))
+
+
+GROUPS: dict[str, type] = {
+    "servo": ServoOptions,
+    "depth_noise": NoiseOptions,
+    "observation": ObservationOptions,
+    "sensing": SensingOptions,
+    "operator": OperatorConfig,
+    "perception": PerceptionConfig,
+    "reward": RewardWeights,
+}
+# The flat gym.make keywords (as before the groups) -> (group, field): accepted by make_config
+# and readable as properties of EnvConfig.
+FLAT_KEYS: dict[str, tuple[str, str]] = {
+    "servo_latency_s": ("servo", "latency_s"),
+    "servo_gain": ("servo", "gain"),
+    "servo_acceleration": ("servo", "acceleration"),
+    "noise": ("depth_noise", "preset"),
+    "randomise_noise": ("depth_noise", "randomise"),
+    "noise_scale": ("depth_noise", "scale"),
+    "include_depth": ("observation", "include_depth"),
+    "depth_source": ("observation", "depth_source"),
+    "perception_model": ("sensing", "model"),
+    "estimator": ("sensing", "estimator"),
+}
+
+
+def _flat_names(group: str) -> dict[str, str]:
+    """Field -> flat key of ``group``: its errors name the key a user most likely typed."""
+    return {sub: flat for flat, (g, sub) in FLAT_KEYS.items() if g == group}
 
 
 @dataclass(frozen=True)
@@ -106,21 +254,6 @@ class EnvConfig:
         1, help="frames between capture and estimate", low=0, integer=True
     )
     resolution: tuple[int, int] = (424, 240)
-    noise: str = option(
-        "d405", help="camera depth error model (d405-no-systematic: without the per-episode "
-        "calibration error, for ablations)", choices=tuple(NOISE_PRESETS),
-    )  # fmt: skip
-    randomise_noise: bool = option(True, help="scale each error term by U(0.5, 1.5) per episode")
-    noise_scale: float = option(
-        1.0, help="multiplies the random depth error terms", low=0.0, high=10.0
-    )  # the axial, correlated, systematic, flying-pixel and hole scales, after the episode draw
-    servo_latency_s: tuple[float, float] = option(
-        (0.0, 0.02), help="speedL servo latency", units="s", low=0.0, high=0.2,
-        pair=True,
-    )  # fmt: skip
-    servo_gain: tuple[float, float] = option(
-        (0.95, 1.05), help="speedL servo gain", low=0.5, high=1.5, pair=True
-    )
     mount_error_deg: float = option(
         0.3, help="camera-mount rotation error unknown to the controller", units="deg", low=0.0,
         high=10.0,
@@ -129,25 +262,11 @@ class EnvConfig:
         0.002, help="camera-mount offset error unknown to the controller", units="m", low=0.0,
         high=0.05,
     )  # fmt: skip
-    servo_acceleration: float = option(
-        1.0, help="speedL acceleration a", units="m/s^2, rad/s^2", low=0.0, high=math.inf,
-        low_open=True,
-    )  # fmt: skip
     v_max_mps: float = TASK.v_max_mps  # camera speed limit (speed_violation term)
-    include_depth: bool = option(True, help="the depth image in the observation")
-    depth_source: DepthSource = option(
-        "auto", help="depth of the perception: the full-frame render, the ray-cast ROI (fast) "
-        "or auto (ray cast unless the image is observed)", choices=DEPTH_SOURCES,
-    )  # fmt: skip
-    estimator: Estimator = option(
-        "raw", help="per-frame normal estimates (raw) or the base-frame fused estimate "
-        "(inspect_env.perception.fusion)", choices=ESTIMATORS,
-    )  # fmt: skip
-    perception_model: PerceptionModel = option(
-        "pipeline", help="depth (rendered or ray-cast) + estimator (pipeline) or the fast "
-        "stand-in of inspect_env.sensing.surrogate (surrogate, image-free only)",
-        choices=PERCEPTION_MODELS, flag="--perception",
-    )  # fmt: skip
+    servo: ServoOptions = field(default_factory=ServoOptions)
+    depth_noise: NoiseOptions = field(default_factory=NoiseOptions)
+    observation: ObservationOptions = field(default_factory=ObservationOptions)
+    sensing: SensingOptions = field(default_factory=SensingOptions)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)  # the estimator's
     lost_view_timeout_s: float = option(
@@ -159,6 +278,10 @@ class EnvConfig:
     reward: RewardWeights = field(default_factory=RewardWeights)
 
     def __post_init__(self) -> None:
+        for group, cls in GROUPS.items():
+            require(isinstance(getattr(self, group), cls),
+                    f"{group} must be a {cls.__name__} (or a mapping of its fields), "
+                    f"got {type(getattr(self, group)).__name__}")  # fmt: skip
         check_options(self)
         self.task  # noqa: B018  (TaskSpec checks v_max, standoff, rate and workspace)
         kinds = self.surface_kinds
@@ -176,10 +299,18 @@ class EnvConfig:
             raise ConfigError(
                 "perception_model 'surrogate' makes no depth image: use include_depth=False"
             )
-        if self.include_depth and self.depth_source == "raycast":
-            raise ConfigError(
-                "include_depth needs the full frame: use depth_source 'render' or 'auto'"
-            )
+
+    # The flat spellings, read through to the groups (FLAT_KEYS).
+    servo_latency_s = property(lambda self: self.servo.latency_s)
+    servo_gain = property(lambda self: self.servo.gain)
+    servo_acceleration = property(lambda self: self.servo.acceleration)
+    noise = property(lambda self: self.depth_noise.preset)
+    randomise_noise = property(lambda self: self.depth_noise.randomise)
+    noise_scale = property(lambda self: self.depth_noise.scale)
+    include_depth = property(lambda self: self.observation.include_depth)
+    depth_source = property(lambda self: self.observation.depth_source)
+    perception_model = property(lambda self: self.sensing.model)
+    estimator = property(lambda self: self.sensing.estimator)
 
     @property
     def task(self) -> TaskSpec:
@@ -225,14 +356,71 @@ def paper_overrides() -> dict[str, Any]:
 
 
 def make_config(preset: str = "randomised", **options: Any) -> EnvConfig:
-    """An ``EnvConfig`` of ``preset`` with ``options`` on top (unknown keys are rejected)."""
+    """An ``EnvConfig`` of ``preset`` with ``options`` on top: fields, groups (a config or a
+    mapping of its fields, merged onto the preset's) and the flat keys of ``FLAT_KEYS``.
+    Unknown keys are refused with the valid ones; so is a flat key that disagrees with its
+    group given in the same call (``noise="ideal", depth_noise={"preset": "d405"}``)."""
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; valid: {', '.join(PRESETS)}")
-    base = paper_overrides() if preset == "paper" else {}
-    if isinstance(options.get("operator"), dict):
-        options["operator"] = from_mapping(OperatorConfig, options["operator"])
-    if isinstance(options.get("reward"), dict):
-        options["reward"] = from_mapping(RewardWeights, options["reward"])
-    if isinstance(options.get("perception"), dict):
-        options["perception"] = from_mapping(PerceptionConfig, options["perception"])
-    return from_mapping(EnvConfig, {**base, "preset": preset}, **options)
+    unknown = sorted(k for k in options if k not in FIELDS and k not in FLAT_KEYS)
+    if unknown:
+        raise ConfigError(
+            f"unknown EnvConfig option(s) {unknown}; valid options: {', '.join(FIELDS)}; "
+            f"flat keys: {', '.join(FLAT_KEYS)}"
+        )
+    base = nest(paper_overrides()) if preset == "paper" else {}
+    merged: dict[str, Any] = {**base, "preset": preset}
+    for key, value in nest(options).items():
+        if key in GROUPS and isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    for group, cls in GROUPS.items():
+        if isinstance(merged.get(group), Mapping):
+            merged[group] = from_mapping(cls, merged[group])
+    return from_mapping(EnvConfig, merged)
+
+
+def nest(options: Mapping[str, Any]) -> dict[str, Any]:
+    """``options`` with each flat key moved into its group (as a mapping, or checked against
+    a group config given too); ``ConfigError`` where a flat key and its group disagree."""
+    out = {k: v for k, v in options.items() if k not in FLAT_KEYS}
+    for key, value in options.items():
+        if key not in FLAT_KEYS:
+            continue
+        group, sub = FLAT_KEYS[key]
+        given = out.get(group)
+        if given is None:
+            out[group] = {sub: value}
+            continue
+        has = sub in given if isinstance(given, Mapping) else hasattr(given, sub)
+        other = (given[sub] if isinstance(given, Mapping) else getattr(given, sub)) if has else None
+        if has and other != value:
+            raise ConfigError(
+                f"{key}={value!r} disagrees with {group}.{sub}={other!r} given too: "
+                "give one of them"
+            )
+        if isinstance(given, Mapping):
+            out[group] = {**given, sub: value}
+    return out
+
+
+FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EnvConfig))
+
+
+def declared_field(name: str) -> dataclasses.Field:
+    """The declared field of ``EnvConfig`` named ``name``: a field, a flat key
+    (``noise_scale``) or a dotted group field (``operator.speed_mps``); ``ConfigError`` lists
+    the declared ones."""
+    group, sub = FLAT_KEYS.get(name, name.partition(".")[::2])  # type: ignore[misc]
+    cls, key = (GROUPS[group], sub) if sub and group in GROUPS else (EnvConfig, name)
+    found = {f.name: f for f in dataclasses.fields(cls) if "option" in f.metadata}
+    if key not in found:
+        valid = [*options_of(EnvConfig), *FLAT_KEYS]
+        raise ConfigError(f"no declared EnvConfig option {name!r}; valid: {', '.join(valid)}")
+    return found[key]
+
+
+def declared_option(name: str) -> Option:
+    """The :class:`~inspect_env.core.config.Option` of :func:`declared_field` ``name``."""
+    return declared_field(name).metadata["option"]
