@@ -235,3 +235,20 @@ def test_unknown_keys_list_the_fields_and_the_flat_keys():
         make_config("randomised", servo={"latency": (0, 0)})
     with pytest.raises(ConfigError, match="servo must be a ServoOptions"):
         make_config("randomised", servo=(0.0, 0.0))
+
+
+def test_the_selection_evaluation_is_a_config_not_a_namespace():
+    pytest.importorskip("stable_baselines3")
+    from inspect_env.controllers.policy import AdmittancePolicy
+    from inspect_env.training import train
+
+    args = train.build_parser().parse_args(["--eval-seed", "7", "--eval-episodes", "2",
+                                            "--eval-s", "6", "--preset", "paper"])  # fmt: skip
+    spec = train.selection_eval(args)
+    assert (spec.seed, spec.episodes, spec.duration_s) == (7, 2, 6.0)
+    assert spec.env == {"include_depth": False, "preset": "paper", "noise": "d405"}
+    metrics = train.evaluate_policy(AdmittancePolicy(), spec)
+    assert metrics["success_rate"] in (0.0, 0.5, 1.0)  # two episodes, each judged
+    assert 0.0 < metrics["max_speed_mps"] <= 0.1 + 1e-6  # the law's speed limit
+    again = train.evaluate_policy(AdmittancePolicy(), spec)
+    assert again == metrics  # the same seeds: the same numbers

@@ -38,7 +38,8 @@ import platform
 import subprocess
 import sys
 import time
-from dataclasses import asdict
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -131,19 +132,33 @@ def make_vec_env(args: argparse.Namespace):
 
 
 # --- evaluation --------------------------------------------------------------------------------
-def evaluate_policy(
-    policy: Any, args: argparse.Namespace, env_kw: dict[str, Any] | None = None
-) -> dict[str, float]:
-    """Harness metrics of ``policy`` over ``--eval-episodes`` seeds from ``--eval-seed``, in the
-    env of ``env_kw`` (default: the evaluation env of ``args``)."""
+@dataclass(frozen=True)
+class SelectionEval:
+    """The evaluation that selects the best model while training (and the baseline's): the
+    ``env`` (``InspectSurfaceEnv`` options), ``episodes`` seeds from ``seed``, each episode
+    ``duration_s`` [s] long."""
+
+    env: Mapping[str, Any]
+    seed: int
+    episodes: int
+    duration_s: float
+
+    @classmethod
+    def of(cls, args: argparse.Namespace, env: Mapping[str, Any]) -> SelectionEval:
+        """From the ``--eval-seed``, ``--eval-episodes`` and ``--eval-s`` flags."""
+        return cls(dict(env), args.eval_seed, args.eval_episodes, args.eval_s)
+
+
+def evaluate_policy(policy: Any, spec: SelectionEval) -> dict[str, float]:
+    """Harness metrics of ``policy`` over the episodes of ``spec``."""
     from inspect_env.envs.rollout import rollout
 
-    env = InspectSurfaceEnv(**(env_kw or env_kwargs(args, training=False)))
+    env = InspectSurfaceEnv(**spec.env)
     try:
-        dt, n = env.cfg.ctrl_dt_s, int(round(args.eval_s / env.cfg.ctrl_dt_s))
+        dt, n = env.cfg.ctrl_dt_s, int(round(spec.duration_s / env.cfg.ctrl_dt_s))
         recs = []
-        for i in range(args.eval_episodes):
-            trace, _ = rollout(env, policy, args.eval_seed + i, n)
+        for i in range(spec.episodes):
+            trace, _ = rollout(env, policy, spec.seed + i, n)
             recs.append(M.episode_metrics(trace, dt, env.cfg.v_max_mps))
     finally:
         env.close()
@@ -161,7 +176,12 @@ def evaluate_model(model: Any, args: argparse.Namespace, out: Path) -> dict[str,
     """:func:`evaluate_policy` of an SB3 ``model`` in training, as the residual policy that
     :mod:`inspect_env.training.policies` will load it as (the harness callback's evaluation)."""
     loaded = LoadedModel(model, args.algo.upper(), out, {}, residual_config(args), False)
-    return evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), args)
+    return evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), selection_eval(args))
+
+
+def selection_eval(args: argparse.Namespace) -> SelectionEval:
+    """The evaluation of ``args``: its eval flags in the evaluation env (no reward weights)."""
+    return SelectionEval.of(args, env_kwargs(args, training=False))
 
 
 # --- model and run config ----------------------------------------------------------------------
@@ -479,7 +499,7 @@ def train(args: argparse.Namespace, argv: list[str]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     run_config = make_run_config(args, argv)
     run_config["provenance"] = provenance.as_dict(complete=False)  # best.json until the end
-    baseline = evaluate_policy(AdmittancePolicy(AdmittanceConfig()), args)
+    baseline = evaluate_policy(AdmittancePolicy(AdmittanceConfig()), selection_eval(args))
     run_config["baseline_eval"] = baseline
     venv = make_vec_env(args)
     t0 = time.time()

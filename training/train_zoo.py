@@ -182,19 +182,16 @@ def evaluator(args: argparse.Namespace, hp: dict[str, Any], run_config: dict[str
     """``evaluate(model) -> metrics`` on the selection seeds (``inspect_env.training.train``
     metrics)."""
     from inspect_env.training.policies import LoadedModel, ModelPolicy
-    from inspect_env.training.train import evaluate_policy
+    from inspect_env.training.train import SelectionEval, evaluate_policy
 
-    ns = argparse.Namespace(
-        eval_s=args.eval_s, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed
-    )
-    env_kw = eval_env_kwargs(hp, args.eval_perception)
+    spec = SelectionEval.of(args, eval_env_kwargs(hp, args.eval_perception))
     io = io_config(hp)
 
     def evaluate(model: Any) -> dict[str, float]:
         loaded = LoadedModel(
             model, args.algo.upper(), Path("."), run_config, io.residual_config(), False, io
         )
-        return evaluate_policy(ModelPolicy(loaded), ns, env_kw)
+        return evaluate_policy(ModelPolicy(loaded), spec)
 
     return evaluate
 
@@ -226,12 +223,10 @@ def run_config_of(args, hp, raw_hp, argv, seed) -> dict[str, Any]:
 def baseline_eval(args: argparse.Namespace, hp: dict[str, Any]) -> dict[str, float]:
     """The admittance law on the selection seeds, as the curves' reference."""
     from inspect_env.controllers.policy import AdmittancePolicy
-    from inspect_env.training.train import evaluate_policy
+    from inspect_env.training.train import SelectionEval, evaluate_policy
 
-    ns = argparse.Namespace(
-        eval_s=args.eval_s, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed
-    )
-    return evaluate_policy(AdmittancePolicy(), ns, eval_env_kwargs(hp, args.eval_perception))
+    spec = SelectionEval.of(args, eval_env_kwargs(hp, args.eval_perception))
+    return evaluate_policy(AdmittancePolicy(), spec)
 
 
 def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> Path:
