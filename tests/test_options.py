@@ -252,3 +252,19 @@ def test_the_selection_evaluation_is_a_config_not_a_namespace():
     assert 0.0 < metrics["max_speed_mps"] <= 0.1 + 1e-6  # the law's speed limit
     again = train.evaluate_policy(AdmittancePolicy(), spec)
     assert again == metrics  # the same seeds: the same numbers
+
+
+def test_replace_config_takes_fields_groups_and_flat_keys():
+    from inspect_env.envs.config import replace_config
+
+    cfg = make_config("paper", include_depth=False)
+    changed = replace_config(cfg, noise_scale=2.0, servo={"gain": (0.9, 1.1)}, anchor_jitter_m=0.01)
+    assert changed == make_config("paper", include_depth=False, noise_scale=2.0,
+                                  servo_gain=(0.9, 1.1), anchor_jitter_m=0.01)  # fmt: skip
+    assert changed.servo.latency_s == (0.0, 0.0)  # the rest of the group kept
+    with pytest.raises(ConfigError, match="noise_scale must lie in"):
+        replace_config(cfg, noise_scale=-1.0)
+    with pytest.raises(ConfigError, match="unknown EnvConfig option"):
+        replace_config(cfg, noise_scal=1.0)
+    with pytest.raises(ConfigError, match="unknown ServoOptions option"):
+        replace_config(cfg, servo={"gian": (1.0, 1.0)})

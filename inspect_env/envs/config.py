@@ -7,8 +7,9 @@
 ``InspectSurfaceEnv(**options)`` call) takes fields, groups (a config, or a mapping of its
 fields merged onto the preset's) and the flat keys of ``FLAT_KEYS`` that predate the groups
 (``noise="ideal"``, ``servo_gain=(0.9, 1.1)``, ...), which also read through as properties
-(``cfg.noise``). Unknown keys are refused with the valid ones; a flat key that disagrees with
-its group given in the same call is refused.
+(``cfg.noise``); :func:`replace_config` changes a built config by the same keys. Unknown keys
+are refused with the valid ones; a flat key that disagrees with its group given in the same
+call is refused.
 
 Adding an option (one declaration; validation, the CLIs and the sweep read it):
 
@@ -43,7 +44,15 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
-from inspect_env.core.config import Option, check_options, from_mapping, option, options_of, require
+from inspect_env.core.config import (
+    Option,
+    check_keys,
+    check_options,
+    from_mapping,
+    option,
+    options_of,
+    require,
+)
 from inspect_env.core.constants import CONTROLLER_PERIOD_S
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.task import CTRL_RATES_HZ, TASK, TaskSpec
@@ -80,6 +89,7 @@ __all__ = [
     "declared_option",
     "make_config",
     "paper_overrides",
+    "replace_config",
 ]
 
 
@@ -379,6 +389,22 @@ def make_config(preset: str = "randomised", **options: Any) -> EnvConfig:
         if isinstance(merged.get(group), Mapping):
             merged[group] = from_mapping(cls, merged[group])
     return from_mapping(EnvConfig, merged)
+
+
+def replace_config(cfg: EnvConfig, **changes: Any) -> EnvConfig:
+    """``cfg`` with ``changes``: fields, groups (a config replaces one, a mapping changes some
+    of its fields) and flat keys, checked as :func:`make_config` checks them
+    (``dataclasses.replace`` knows the fields only, not the flat keys)."""
+    unknown = sorted(k for k in changes if k not in FIELDS and k not in FLAT_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown EnvConfig option(s) {unknown}; valid options: "
+                          f"{', '.join(FIELDS)}; flat keys: {', '.join(FLAT_KEYS)}")  # fmt: skip
+    nested = nest(changes)
+    for group, cls in GROUPS.items():
+        if isinstance(nested.get(group), Mapping):
+            check_keys(cls, nested[group])
+            nested[group] = dataclasses.replace(getattr(cfg, group), **nested[group])
+    return dataclasses.replace(cfg, **nested)
 
 
 def nest(options: Mapping[str, Any]) -> dict[str, Any]:
