@@ -15,21 +15,23 @@ Adding an option (one declaration; validation, the CLIs and the sweep read it):
 
 1. Declare it where it belongs, in a group or in ``EnvConfig``, with its range::
 
-       depth_obs_size: tuple[int, int] | None = option(
-           None, help="size of the observed depth image", units="px", low=8, high=424,
-           pair=False, optional=True,
+       depth_obs_px: int | None = option(
+           None, help="side of the observed depth image", units="px", low=8, high=424,
+           integer=True, optional=True,
        )
 
    :func:`~inspect_env.core.config.option` takes ``help``, ``units``, ``low``/``high``
    (``low_open``), ``integer``, ``choices`` (a typed choice: a ``Literal`` and its tuple from
    ``get_args``, as ``Estimator``/``ESTIMATORS`` below), ``pair`` (a ``(lo, hi)`` range drawn
    per episode), ``optional`` (``None`` valid) and ``flag`` (its CLI flag, else ``--name``).
-   ``check_options`` in ``__post_init__`` checks the range; checks across fields go in a small
-   ``_check_<topic>(self)`` helper called from ``__post_init__``. Keep new fields in their own
-   block (a comment naming the feature), so parallel additions merge as separate hunks.
-2. A command line that offers it: ``add_env_options(parser, "depth_obs_size")`` and
-   ``env_overrides(args, "depth_obs_size")`` (:mod:`inspect_env.envs.cli_options`).
-3. A sweep over it: one ``declared("env", "depth_obs_size")`` line in
+   ``check_options`` in ``__post_init__`` checks the range; a value that is neither a number, a
+   pair nor a choice (a (w, h) size, say) is declared with ``help`` only, and it and checks
+   across fields go in a small ``_check_<topic>(self)`` helper called from ``__post_init__``.
+   Keep new fields in their own block (a comment naming the feature), so parallel additions
+   merge as separate hunks.
+2. A command line that offers it: ``add_env_options(parser, "depth_obs_px")`` and
+   ``env_overrides(args, "depth_obs_px")`` (:mod:`inspect_env.envs.cli_options`).
+3. A sweep over it: one ``declared("env", "depth_obs_px")`` line in
    ``evaluation/sweep_params.py`` (with a narrower range and why, if the valid one is too wide).
 4. A new group: a frozen dataclass whose ``__post_init__`` calls ``check_options``, a field
    ``name: Group = field(default_factory=Group)`` on ``EnvConfig`` and an entry in ``GROUPS``
