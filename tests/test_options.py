@@ -268,3 +268,10 @@ def test_replace_config_takes_fields_groups_and_flat_keys():
         replace_config(cfg, noise_scal=1.0)
     with pytest.raises(ConfigError, match="unknown ServoOptions option"):
         replace_config(cfg, servo={"gian": (1.0, 1.0)})
+
+
+def test_envconfig_itself_takes_the_flat_keys_and_group_mappings():
+    assert EnvConfig(include_depth=False) == make_config("randomised", include_depth=False)
+    assert EnvConfig(servo={"gain": (0.9, 1.0)}).servo == ServoOptions(gain=(0.9, 1.0))
+    with pytest.raises(ConfigError, match="disagrees with depth_noise.preset"):
+        EnvConfig(noise="ideal", depth_noise=NoiseOptions())

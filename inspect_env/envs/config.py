@@ -41,6 +41,7 @@ Adding an option (one declaration; validation, the CLIs and the sweep read it):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -350,6 +351,30 @@ class EnvConfig:
         if self.perception_model == "surrogate":
             return "surrogate"
         return "raycast" if self.uses_raycast else "render"
+
+
+def _groups_built(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """Constructor keywords with the flat keys moved into their groups and group mappings
+    built into group configs (on the group's defaults)."""
+    out = nest(kwargs)
+    for group, cls in GROUPS.items():
+        if isinstance(out.get(group), Mapping):
+            out[group] = from_mapping(cls, out[group])
+    return out
+
+
+def _init_with_flat_keys(init: Any) -> Any:
+    """``EnvConfig(...)`` takes the flat keys and group mappings too, as ``make_config`` does
+    (``EnvConfig(include_depth=False)`` predates the groups)."""
+
+    @functools.wraps(init)
+    def __init__(self: EnvConfig, *args: Any, **kwargs: Any) -> None:
+        init(self, *args, **_groups_built(kwargs))
+
+    return __init__
+
+
+EnvConfig.__init__ = _init_with_flat_keys(EnvConfig.__init__)  # type: ignore[method-assign]
 
 
 def paper_overrides() -> dict[str, Any]:
