@@ -23,6 +23,7 @@ import csv
 import json
 import math
 import shutil
+from collections.abc import Sequence
 from dataclasses import fields
 from importlib import resources
 from pathlib import Path
@@ -48,6 +49,7 @@ CSV_COLUMNS = (
 PAPER_CONVERGENCE_S = 6.0  # paper IV/V: "repeatable convergence of 6 s" from 30 deg
 PAPER_FINAL_ERROR_DEG = 0.4  # paper IV: mean of the last 10 samples, on hardware
 LOWER_BOUND_30_S = math.radians(30.0) / TASK.w_tilt_max_radps  # v_max / d caps the tilt rate
+MIN_N_SD_RATIO = 5  # converged episodes before the report divides sds (see _sd_ratio)
 RMS_LIMIT_DEG, CONVERGENCE_REL_LIMIT = 1.0, 0.15  # the MuJoCo-vs-1-DOF acceptance check
 
 
@@ -181,12 +183,16 @@ def results_header(
     }
 
 
-def write_results(folder: Path, header: dict, records: list[dict], complete: bool) -> None:
-    """Rewrite ``results.json`` with the episodes so far and their summary (atomically)."""
+def write_results(
+    folder: Path, header: dict, records: list[dict], complete: bool, failed: Sequence[dict] = ()
+) -> None:
+    """Rewrite ``results.json`` with the episodes so far, their summary and the episodes that
+    failed to run (``failed_episodes``: seed, attempts, error), atomically."""
     data = {
         **header,
         "complete": complete,
         "episodes": records,
+        "failed_episodes": list(failed),
         "summary": M.summarise_episodes(records),
     }
     _atomic_write(
@@ -229,7 +235,9 @@ def load_human_trials() -> np.ndarray:
         rows = list(csv.DictReader(text.splitlines()))
         return np.array([float(r["time_s"]) for r in rows])
     except (OSError, KeyError, ValueError) as exc:
-        raise ModelError(f"training/data/human_trials.csv is missing or malformed: {exc}") from None
+        raise ModelError(
+            f"evaluation/data/human_trials.csv is missing or malformed: {exc}"
+        ) from None
 
 
 # --- the report --------------------------------------------------------------------------------
@@ -273,6 +281,10 @@ def _s(summary: dict, key: str, stat: str) -> float:
     return num(summary.get(key, {}).get(stat))
 
 
+def _rate(x: float) -> str:
+    return "n/a" if math.isnan(x) else f"{x:.0%}"  # n/a: no episode finished
+
+
 def summary_table(results: dict[str, dict]) -> list[str]:
     lines = [
         "| scenario | episodes | success | final error median / p90 [deg] | "
@@ -288,8 +300,10 @@ def summary_table(results: dict[str, dict]) -> list[str]:
             if r.get("judge") == "tracking"
             else ("final_error_deg", "")
         )
+        failed = len(r.get("failed_episodes", []))
+        episodes = f"{s['n_episodes']} ({failed} failed to run)" if failed else s["n_episodes"]
         lines.append(
-            f"| {name} | {s['n_episodes']} | {num(s['success_rate']):.0%} | "
+            f"| {name} | {episodes} | {_rate(num(s['success_rate']))} | "
             f"{fmt(_s(s, key, 'median'))} / {fmt(_s(s, key, 'p90'))}{tag} | "
             f"{fmt(_s(s, 'convergence_time_s', 'median'))} / "
             f"{fmt(_s(s, 'convergence_time_s', 'p90'))}{never} | "
@@ -314,6 +328,20 @@ def _short_name(r: dict) -> str:
     return "controller" if r.get("policy") == "admittance" else "policy"
 
 
+def _sd_ratio(h_sd: float, c_sd: float, n: int) -> str:
+    """The ratio of the sds, where ``n`` converged episodes give an sd worth dividing by: the
+    sample sd's relative standard error is about 1 / sqrt(2 (n - 1)), 71 % at n = 2 and 35 %
+    at ``MIN_N_SD_RATIO``."""
+    if n < MIN_N_SD_RATIO:
+        return (
+            f"no ratio of the sds ({n} converged episode{'s' if n > 1 else ''}: too few for an "
+            f"sd; it needs >= {MIN_N_SD_RATIO})."
+        )
+    if c_sd == 0:
+        return "controller sd 0 (identical episodes)."
+    return f"{h_sd / c_sd:.1f} (sd)."
+
+
 def human_section(r: dict) -> list[str]:
     human = load_human_trials()
     tc = np.array([num(e["convergence_time_s"]) for e in r["episodes"]])
@@ -326,8 +354,7 @@ def human_section(r: dict) -> list[str]:
     return [
         f"- human-30, {who}: convergence {c_mean:.2f} s (sd {fmt(c_sd)} s, {ok.size}/{tc.size}"
         f" converged) vs the human mean {h_mean:.1f} s (sd {h_sd:.1f} s, n = {human.size}): "
-        f"ratio human / {who} {h_mean / c_mean:.2f} (means), "
-        + (f"{h_sd / c_sd:.1f} (sd)." if c_sd > 0 else "controller sd 0 (identical episodes)."),
+        f"ratio human / {who} {h_mean / c_mean:.2f} (means), " + _sd_ratio(h_sd, c_sd, ok.size),
         f"- vs the paper's controller (about {PAPER_CONVERGENCE_S:.0f} s from 30 deg): "
         f"{c_mean - PAPER_CONVERGENCE_S:+.2f} s; the v_max / d rate limit allows no less than "
         f"{LOWER_BOUND_30_S:.2f} s.",
@@ -355,6 +382,9 @@ def paper_section(results: dict[str, dict]) -> list[str]:
     lines = []
     for name, r in results.items():
         s = r["summary"]
+        if not r["episodes"]:
+            lines.append(f"- {name}: no episode finished; nothing to compare.")
+            continue
         if r.get("judge") == "tracking":
             lines.append(
                 f"- {name}: judged on the error while tracking a moving operator; the paper "
@@ -393,14 +423,27 @@ def by_surface(episodes: list[dict]) -> str:
 
 
 def failures_section(name: str, r: dict) -> list[str]:
-    eps = r["episodes"]
-    bad = [e for e in eps if not e["success"]]
-    if not bad:
-        return [f"- {name}: every episode succeeded ({r['success_rule']})."]
+    """What failed in one scenario: the episodes that did not run to their end (an error, a
+    dead worker), then the finished ones that missed the success rule."""
+    eps, crashed = r["episodes"], r.get("failed_episodes", [])
     lines = [
-        f"- {name}: {len(bad)} of {len(eps)} failed ({r['success_rule']}); "
-        f"successes by surface: {by_surface(eps)}"
+        f"- {name}: seed {f['seed']} failed to run ({f['attempts']} "
+        f"{'try' if f['attempts'] == 1 else 'tries'}): {f['error']}"
+        for f in crashed[:20]
     ]
+    if len(crashed) > 20:
+        lines.append(f"- {name}: ... and {len(crashed) - 20} more episodes failed to run")
+    bad = [e for e in eps if not e["success"]]
+    if not eps:
+        return lines or [f"- {name}: no episode finished."]
+    finished = " finished" if crashed else ""
+    if not bad:
+        return [*lines, f"- {name}: every{finished} episode succeeded ({r['success_rule']})."]
+    lines.append(
+        f"- {name}: {len(bad)} of {len(eps)}{finished and ' finished episodes'} failed "
+        f"({r['success_rule']}); "
+        f"successes by surface: {by_surface(eps)}"
+    )
     for e in bad[:20]:
         lines.append(
             f"  - seed {e['seed']}: {e['surface_kind']}, start "
@@ -422,6 +465,7 @@ def run_status(
         return True, "Status: complete."
     parts = [
         f"{n} {len(results[n]['episodes'])} of {results[n]['episodes_planned']} episodes"
+        + (f" ({k} failed to run)" if (k := len(results[n].get("failed_episodes", []))) else "")
         for n in short
     ]
     if missing:

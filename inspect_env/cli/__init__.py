@@ -15,8 +15,11 @@ Commands:
   sweep     evaluate the controller over a grid or random sample of parameter settings
   teleop    a person aligns the camera in a window of its own, timed like Table I
   train     train a residual policy with stable-baselines3
+  dataset   write a policy's rollouts as a Minari dataset (offline RL, imitation)
+  train-bc  clone a policy from a Minari dataset (behaviour cloning)
   bridge    run a policy on a real UR5e (or the twin) through ur_rtde
   twin      a loopback stand-in for a UR e-Series controller, backed by MuJoCo
+  calibrate fit the sim's servo or depth error model to a recorded run (calib.yml)
   bench     benchmarks: controller, perception, env
 
 inspect-env COMMAND --help describes each."""
@@ -88,7 +91,8 @@ def has_display() -> bool:
 
 
 def _teleop(argv: list[str]) -> int:
-    if not has_display() and not any(a in ("-h", "--help") for a in argv):
+    no_window = any(a in ("-h", "--help") or a.startswith("--report") for a in argv)
+    if not has_display() and not no_window:
         # checked before MuJoCo's viewer starts, so no GLFW error and no MUJOCO_LOG.TXT
         print(
             "inspect-env teleop: needs a display for the MuJoCo viewer window (DISPLAY and "
@@ -107,10 +111,28 @@ def _train(argv: list[str]) -> int:
     return int(run(argv) or 0)
 
 
+def _dataset(argv: list[str]) -> int:
+    from inspect_env.evaluation.dataset import main as run
+
+    return int(run(argv) or 0)
+
+
+def _train_bc(argv: list[str]) -> int:
+    from inspect_env.training.bc import main as run
+
+    return int(run(argv) or 0)
+
+
 def _bridge(argv: list[str]) -> int:
     from inspect_env.cli.real import bridge_main
 
     return int(bridge_main(argv) or 0)
+
+
+def _calibrate(argv: list[str]) -> int:
+    from inspect_env.cli.calibrate import main as run
+
+    return run(argv)
 
 
 def _twin(argv: list[str]) -> int:
@@ -125,8 +147,11 @@ COMMANDS = {
     "sweep": _sweep,
     "teleop": _teleop,
     "train": _train,
+    "dataset": _dataset,
+    "train-bc": _train_bc,
     "bridge": _bridge,
     "twin": _twin,
+    "calibrate": _calibrate,
     "bench": _bench,
 }
 

@@ -2,6 +2,7 @@
 
     inspect-env twin [--host 127.0.0.x] [--scenario NAME] [--seed N] [--fault NAME --fault-at S]
     inspect-env bridge --robot HOST --policy admittance|PATH [--duration S] [--log FILE]
+                       [--record DIR]
                        [--dry-run] [--camera realsense|twin] [--servo rtde|moveit]
                        [--scenario NAME] [--seed N] [--v-max M/S] [--w-max RAD/S]
 
@@ -51,6 +52,10 @@ DURATION_CEILING_S = 3600.0  # omit --duration to run until Ctrl-C
 def load_policy(spec: str, ctrl_dt_s: float) -> tuple[Any, bool]:
     """``(policy, needs_depth)`` for any spec ``inspect-env eval`` accepts
     (``inspect_env.training.policies.resolve_policy``), on the default controller."""
+    if spec == "excitation":  # bridge only: identifies the arm (inspect-env calibrate servo)
+        from inspect_env.real.excitation import ExcitationPolicy
+
+        return ExcitationPolicy(ctrl_dt_s), False
     from inspect_env.training.policies import resolve_policy
 
     resolved = resolve_policy(spec)
@@ -102,6 +107,8 @@ def _bridge_parser() -> argparse.ArgumentParser:
         "--policy",
         default="admittance",
         help="admittance | admittance-rangecal (experimental) | admittance-curvature (scanning) "
+        "| excitation (small PRBS twists per axis, 33 s: record them for `inspect-env calibrate "
+        "servo`) "
         "| model.zip (loading one runs pickled code: only files you trust) | module:attr",
     )
     p.add_argument(
@@ -112,6 +119,13 @@ def _bridge_parser() -> argparse.ArgumentParser:
         "(default: until Ctrl-C)",
     )
     p.add_argument("--log", default=None, help="JSON-lines log file (default: none)")
+    p.add_argument(
+        "--record",
+        default=None,
+        metavar="DIR",
+        help="record every cycle (raw depth, intrinsics, RTDE state, command, observation, "
+        "supervisor) into a new directory DIR (inspect_env/real/recording.py, docs/deploy.md)",
+    )
     p.add_argument("--dry-run", action="store_true", help="compute and log, send nothing")
     p.add_argument(
         "--camera",
@@ -223,7 +237,24 @@ def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
         dry_run=args.dry_run,
         estimator=args.estimator,
     )
-    return Bridge(env, policy, log, args.duration)
+    recorder = None
+    if args.record:
+        from inspect_env.real.recorder import BridgeRecorder
+
+        scene = {"scenario": args.scenario, "seed": args.seed} if args.camera == "twin" else None
+        meta = {
+            "policy": args.policy,
+            "accel": sup.config.accel_max,
+            "limits": sup.config.__dict__,
+            "scene": scene,
+            "dry_run": args.dry_run,
+        }
+        try:
+            recorder = BridgeRecorder(args.record, env, meta)
+        except BaseException:
+            env.close()
+            raise
+    return Bridge(env, policy, log, args.duration, recorder)
 
 
 def bridge_main(argv: list[str] | None = None) -> int:
@@ -327,6 +358,19 @@ def _twin_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fault-at", type=float, default=5.0, help="seconds after the start (default 5)"
     )
+    servo = p.add_argument_group("the arm the twin plays (default: the scenario's nominal servo)")
+    servo.add_argument("--servo-latency-s", type=float, default=None, help="speedL dead time [s]")
+    servo.add_argument("--servo-gain", type=float, default=None, help="executed / commanded twist")
+    servo.add_argument(
+        "--servo-time-constant-s", type=float, default=None, help="first-order lag [s]"
+    )
+    servo.add_argument(
+        "--calibration",
+        default=None,
+        metavar="FILE",
+        help="play the servo of this calibration file (inspect-env calibrate ... --out FILE); "
+        "the --servo-* flags override it",
+    )
     return p
 
 
@@ -347,7 +391,14 @@ def twin_main(argv: list[str] | None = None) -> int:
         )
         return EXIT_REFUSED
     try:
-        scene = TwinSceneConfig(args.scenario, args.seed)
+        scene = TwinSceneConfig(
+            args.scenario,
+            args.seed,
+            servo_latency_s=args.servo_latency_s,
+            servo_gain=args.servo_gain,
+            servo_time_constant_s=args.servo_time_constant_s,
+            calibration=args.calibration,
+        )
         controller = ControllerConfig(serial_number=twin_serial(scene))
         server = TwinServer(MujocoTwinBackend(scene), args.host, controller_config=controller)
         server.start()

@@ -43,6 +43,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
@@ -290,7 +291,14 @@ class EnvConfig:
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
 
+    # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
+    # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
+    # episode's servo latency / gain draws (and adds its time constant), its depth terms go on
+    # top of the noise preset. None: the scenario's own distributions.
+    calibration: str | None = None
+
     def __post_init__(self) -> None:
+        _check_calibration(self.calibration)
         for group, cls in GROUPS.items():
             require(isinstance(getattr(self, group), cls),
                     f"{group} must be a {cls.__name__} (or a mapping of its fields), "
@@ -375,6 +383,17 @@ def _init_with_flat_keys(init: Any) -> Any:
 
 
 EnvConfig.__init__ = _init_with_flat_keys(EnvConfig.__init__)  # type: ignore[method-assign]
+
+
+def _check_calibration(path: Any) -> None:
+    """``calibration`` must be None or a readable calibration file (``ConfigError`` says why)."""
+    if path is None:
+        return
+    if not isinstance(path, str | os.PathLike):
+        raise ConfigError(f"calibration must be a file path, got {path!r}")
+    from inspect_env.envs.calibration_file import load_calibration
+
+    load_calibration(path)
 
 
 def paper_overrides() -> dict[str, Any]:
