@@ -216,6 +216,8 @@ def write_teleop_dataset(session: Any, dataset_id: str, overwrite: bool = False)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from inspect_env.envs.cli_options import add_env_options
+
     p = argparse.ArgumentParser(
         prog="inspect-env dataset",
         description="Run a policy over a scenario's seeds and write every step as a Minari "
@@ -227,13 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="randomised", choices=list(SCENARIOS))
     p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--noise", default="d405", help="depth error model preset (default d405)")
-    p.add_argument(
-        "--perception",
-        default="pipeline",
-        choices=("pipeline", "surrogate"),
-        help="perception model (default pipeline)",
-    )
+    add_env_options(p, "noise", "perception_model")
     p.add_argument("--dir", type=Path, help="datasets folder (sets MINARI_DATASETS_PATH)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset id")
     return p

@@ -159,7 +159,7 @@ def _choices(parser: argparse.ArgumentParser, flag: str) -> tuple | None:
 
 def test_every_cli_offers_the_env_options_with_the_configs_choices():
     from inspect_env.cli.real import _bridge_parser
-    from inspect_env.evaluation import harness, sweep, teleop
+    from inspect_env.evaluation import dataset, harness, sweep, teleop
     from inspect_env.training import train, train_zoo
 
     parsers = {
@@ -169,6 +169,7 @@ def test_every_cli_offers_the_env_options_with_the_configs_choices():
         "train --config": train_zoo.build_parser(),
         "teleop": teleop.build_parser(),
         "bridge": _bridge_parser(),
+        "dataset": dataset.build_parser(),
     }
     want = {
         "--noise": tuple(NOISE_PRESETS),
@@ -179,7 +180,7 @@ def test_every_cli_offers_the_env_options_with_the_configs_choices():
     offered = {(cli, flag): _choices(p, flag) for cli, p in parsers.items() for flag in want}
     for (cli, flag), choices in offered.items():
         assert choices in (None, want[flag]), (cli, flag)
-    assert all(offered[(cli, "--noise")] for cli in ("eval", "sweep", "train", "teleop"))
+    assert all(offered[(cli, "--noise")] for cli in ("eval", "sweep", "train", "teleop", "dataset"))
     assert offered[("bridge", "--estimator")] and offered[("eval", "--estimator")]
 
 
