@@ -59,6 +59,8 @@ def test_main_only_lite_runs_no_pusher(monkeypatch, capsys):
     assert bench_env.main(["--only", "InspectSurfaceLite", "--steps", "1"]) == 0
     out = capsys.readouterr().out
     assert "Pusher" not in out and "InspectSurfaceLite" in out
+
+
 def test_targets_name_issue_24_bars_per_row():
     assert bench_env._targets("Lite batched x16, surrogate") == [
         ("core", 5000.0, ">= 5,000 steps/s/core")

@@ -410,6 +410,8 @@ def _check_calibration(path: Any) -> None:
     from inspect_env.envs.calibration_file import load_calibration
 
     load_calibration(path)
+
+
 def _check_speed_options(cfg: EnvConfig) -> None:
     """The speed options' checks (one block, kept apart from the rest)."""
     require(
