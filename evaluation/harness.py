@@ -53,6 +53,7 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
+from inspect_env.envs.cli_options import add_env_options
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
@@ -63,7 +64,7 @@ from inspect_env.scene.part_cli import (
     with_parts,
 )
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
-from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 # a part episode's reset info kept in its record: the part (path, sha256, units, scale), its
@@ -178,13 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="BASE",
         help=f"episode i uses seed BASE + i (default 0; BASE + i in 0..{SEED_MAX})",
     )
-    p.add_argument(
-        "--noise",
-        choices=tuple(NOISE_PRESETS),
-        default="d405",
-        help="camera depth error model (default d405; d405-no-systematic: without the "
-        "per-episode calibration error, for ablations)",
-    )
+    add_env_options(p, "noise")
     p.add_argument(
         "--policy",
         action="append",
@@ -223,18 +218,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="episode length [s] (default: the scenario's, 15 s; scan 20 s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    add_env_options(p, "estimator", "perception_model")
     p.add_argument(
-        "--estimator",
-        choices=("raw", "fused"),
-        default="raw",
-        help="per-frame normal estimates (default) or the base-frame fused estimate",
-    )
-    p.add_argument(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="depth + estimator (default) or the fast stand-in of "
-        "inspect_env.sensing.surrogate (image-free only)",
+        "--raycast",
+        choices=RAYCAST_METHODS,
+        default="mujoco",
+        help="the image-free ROI ray cast: mj_multiRay (default) or the analytic one "
+        "(inspect_env.sensing.analytic_ray; faster on height fields, figures change slightly)",
     )
     add_part_arguments(p)
     add_scale_out_arguments(p)
@@ -319,6 +309,12 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
     return scenarios, policies, R.prepare_out_dir(out)
 
 
+def raycast_override(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
+    """The env override of ``--raycast``: none for the default, so default jobs stay as they
+    were (and so do their results)."""
+    return () if args.raycast == "mujoco" else (("raycast_method", args.raycast),)
+
+
 def run_policy(
     policy: Any,
     scenarios: list[Scenario],
@@ -348,6 +344,7 @@ def run_policy(
         duration_s=args.duration,
         estimator=args.estimator,
         perception_model=args.perception,
+        env=raycast_override(args),
         reference=policy.spec == "admittance",
     )
     jobs = [

@@ -25,7 +25,7 @@ def test_anchor_renders_depth_each_step():
 
 def _named_rows():
     args = bench_env.argparse.Namespace(
-        num_envs=2, steps=1, procs=1, batched_calls=1, anchor_steps=1
+        num_envs=2, steps=1, procs=1, batched_calls=1, anchor_steps=1, workers=1
     )
     return bench_env._rows(args)
 
@@ -59,3 +59,23 @@ def test_main_only_lite_runs_no_pusher(monkeypatch, capsys):
     assert bench_env.main(["--only", "InspectSurfaceLite", "--steps", "1"]) == 0
     out = capsys.readouterr().out
     assert "Pusher" not in out and "InspectSurfaceLite" in out
+
+
+def test_targets_name_issue_24_bars_per_row():
+    assert bench_env._targets("Lite batched x16, surrogate") == [
+        ("core", 5000.0, ">= 5,000 steps/s/core")
+    ]
+    assert bench_env._targets("Lite batched x16, pipeline, analytic rays")[0][1] == 1000.0
+    assert bench_env._targets("InspectSurfaceLite-v1, analytic rays") == [
+        ("rtf_core", 15.0, "RTF >= 15")
+    ]
+    image = bench_env._targets("InspectSurface-v1 (image)")
+    assert [t[1] for t in image] == [5.0, 6.0]
+    assert bench_env._targets("Lite batched x32 in 2 workers, surrogate")[0][:2] == (
+        "x_single",
+        1.8,
+    )
+    assert bench_env._targets("InspectSurface-v1, ray-cast depth obs, analytic") == [
+        ("rtf_core", 15.0, "RTF >= 15")
+    ]
+    assert bench_env._targets("Lite, surrogate perception") == []

@@ -65,6 +65,7 @@ from inspect_env.scene.part import load_part
 from inspect_env.scene.part_contact import ArmClearance
 from inspect_env.scene.part_start import PartStartSampler, Rejection, describe
 from inspect_env.scene.part_surface import PartKind, register_part
+from inspect_env.scene.surfaces import height_field
 from inspect_env.scene.truth import AxisTruth, axis_truth
 from inspect_env.sensing.sim_d405 import Frame, SimD405
 
@@ -191,6 +192,8 @@ class InspectSurfaceEnv(gym.Env):
             self.cfg.depth_source_resolved,
             self.sim.idx.site_camera,
             keep_depth=self.cfg.include_depth,
+            raycast_method=self.cfg.raycast_method,
+            obs_pixels=self._obs_pixels(),
         )
         self._truth_now: AxisTruth | None = None
         self._rgb: Any = None
@@ -218,6 +221,15 @@ class InspectSurfaceEnv(gym.Env):
             body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, C.SURFACE_BODY)
             self.sensor.cast_mesh_apart(self._part_hits, body)
 
+    def _obs_pixels(self) -> tuple[NDArray, NDArray] | None:
+        """The full-frame pixels the depth observation samples (``encode_depth``'s), when the
+        observation is ray-cast (``depth_obs_source="raycast"``)."""
+        if not (self.cfg.include_depth and self.cfg.depth_obs_source == "raycast"):
+            return None
+        h, w = self.obs_cfg.depth_shape
+        H, W = self.intrinsics.height, self.intrinsics.width
+        return (np.arange(w) * W) // w, (np.arange(h) * H) // h
+
     # --- episode -----------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -238,6 +250,7 @@ class InspectSurfaceEnv(gym.Env):
                 )
         self.episode = episode
         self.sensor.reset(episode.noise, self.np_random)
+        self.sensor.set_height_field(height_field(episode.surface))
         self.operator.reset(self.np_random)
         self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
         self._prev_action = np.zeros(6)
@@ -367,20 +380,23 @@ class InspectSurfaceEnv(gym.Env):
 
     # --- step --------------------------------------------------------------------------------
     def step(self, action):
-        a = self._check_action(action)
-        self._command(a)
-        self.sim.step(self._substeps())
-        return self._after_physics(a)
+        a = self.check_action(action)
+        self.command(a)
+        self.sim.step(self.physics_substeps())
+        return self.finish_step(a)
 
-    # Hooks of the batched env (inspect_env.envs.vector), which checks every action of a batch,
-    # then commands, then steps all arms' physics in one call, then finishes each step.
-    def _command(self, a: NDArray[np.float32]) -> None:
-        """Send a checked action to the servo as a base-frame speedL twist (no physics yet)."""
+    # The step in its public parts, for a caller that runs the physics of many envs at once
+    # (the batched env, inspect_env.envs.vector): check_action, command, then the physics
+    # (physics_substeps() steps of self.sim), then finish_step; step() is exactly these.
+    def command(self, a: NDArray[np.float32]) -> None:
+        """Send a checked action (:meth:`check_action`) to the servo as a base-frame speedL
+        twist; no physics yet."""
         twist_cam = a.astype(float) * self._action_scale
         self.sim.servo.speed_l(rotate_twist(twist_cam, self._T_base_tcp[:3, :3]))
 
-    def _after_physics(self, a: NDArray[np.float32]):
-        """The rest of :meth:`step` once the physics of this control step has run."""
+    def finish_step(self, a: NDArray[np.float32]):
+        """The rest of :meth:`step` once the physics of this control step has run:
+        ``(obs, reward, terminated, False, info)``."""
         self._step_index += 1
         self._read_arm()
         self._frames.append(self._perceive())
@@ -395,9 +411,9 @@ class InspectSurfaceEnv(gym.Env):
         info["termination_reason"] = reason
         return obs, float(reward), terminated, False, info
 
-    def _check_action(self, action) -> NDArray[np.float32]:
-        """The action clipped to [-1, 1]; a refused one (not numeric, not (6,), NaN or Inf)
-        halts the arm first, so nothing is left moving on bad input."""
+    def check_action(self, action) -> NDArray[np.float32]:
+        """The action clipped to [-1, 1] as float32; a refused one (not numeric, not (6,), NaN
+        or Inf) halts the arm first, so nothing is left moving on bad input."""
         try:
             arr = finite_vector(action, 6, "action")
         except ActionError as exc:
@@ -405,7 +421,8 @@ class InspectSurfaceEnv(gym.Env):
             raise ActionError(f"{exc}; the arm was halted") from None
         return np.clip(arr, -1.0, 1.0).astype(np.float32)
 
-    def _substeps(self) -> int:
+    def physics_substeps(self) -> int:
+        """Physics steps of this control step (17, 17, 16, ... at 30 Hz; module docstring)."""
         k = self._step_index
         dt = self.cfg.ctrl_dt_s / self.cfg.sim_dt_s
         return int(round((k + 1) * dt) - round(k * dt))

@@ -100,11 +100,11 @@ def make_timed_v0(episode_s: float = EPISODE_S, **options: Any) -> Any:
     return make_timed(episode_s, **_v0_options(options))
 
 
-def make_vector_v0(num_envs: int, **options: Any) -> Any:
-    """The batched env (:mod:`inspect_env.envs.vector`) with the ``-v0`` reward."""
-    from inspect_env.envs.vector import InspectSurfaceVectorEnv
+def make_vector_v0(num_envs: int, workers: int = 1, **options: Any) -> Any:
+    """The batched env (:mod:`inspect_env.envs.vector_procs`) with the ``-v0`` reward."""
+    from inspect_env.envs.vector_procs import make_vector_env
 
-    return InspectSurfaceVectorEnv(num_envs, **_v0_options(options))
+    return make_vector_env(num_envs, workers, **_v0_options(options))
 
 
 def register_envs() -> None:
@@ -113,7 +113,7 @@ def register_envs() -> None:
 
     here = "inspect_env.envs.registration"
     entry_points = {
-        ENV_VERSION: (f"{here}:make_timed", "inspect_env.envs.vector:InspectSurfaceVectorEnv"),
+        ENV_VERSION: (f"{here}:make_timed", "inspect_env.envs.vector_procs:make_vector_env"),
         0: (f"{here}:make_timed_v0", f"{here}:make_vector_v0"),
     }
     for version, (entry_point, vector_entry_point) in entry_points.items():
