@@ -40,3 +40,35 @@ def test_ring_gear_scanned_from_above_is_mostly_covered_but_not_its_tooth_flanks
     T = make_T(np.diag([1.0, -1.0, -1.0]), [0.0, 0.0, top + 0.3])[None]
     cov = scan_coverage(vertices, faces, T, Intrinsics.d405(), 1 / 30, eligible=eligible)
     assert 0.3 < cov.coverage_in_spec < cov.coverage_seen <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["pinion", "duck"])
+def test_the_controller_aligns_on_a_heldout_part(name):
+    """The whole path on a mesh nobody here made, in its file units at the scale a user would
+    pick: load, place, start pose, ray-cast perception, truth on the triangles, the paper's law,
+    seeds 0-5 for 15 s. A regression guard at today's level, below the issue's 90 %: seen 5/6
+    (pinion: seed 0 starts where the tilted ROI loses the part) and 4/6 (duck: two starts on
+    its neck stall at 5 and 12 deg), docs/parts.md."""
+    import gymnasium as gym
+
+    import inspect_env  # noqa: F401  (registers the ids)
+    from inspect_env.controllers.policy import AdmittancePolicy
+
+    entry, path = heldout_mesh(name)
+    env = gym.make(
+        "InspectSurfaceLite-v1", part=str(path), part_units=entry.units, part_scale=entry.scale
+    )
+    policy = AdmittancePolicy.for_env(env)
+    aligned = 0
+    for seed in range(6):
+        obs, info = env.reset(seed=seed)
+        policy.reset()
+        assert np.isfinite(info["error_deg"]) and 4.0 <= info["error_deg"] <= 46.0
+        for _ in range(450):
+            obs, _, terminated, truncated, info = env.step(policy.act(obs))
+            if terminated:
+                break
+        aligned += bool(not terminated and info["error_deg"] <= 1.0)
+    env.close()
+    assert aligned >= 4, f"{aligned}/6 aligned within 1 deg"
