@@ -53,14 +53,23 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
+from inspect_env.envs.cli_options import add_env_options
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
+from inspect_env.scene.part_cli import (
+    add_part_arguments,
+    check_parts,
+    part_overrides,
+    with_parts,
+)
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
-from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
+# a part episode's reset info kept in its record: the part (path, sha256, units, scale), its
+# pose in the world and the start draws refused by reason
+PART_INFO_KEYS = ("part", "T_world_part", "start_rejections")
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
 
 
@@ -113,6 +122,7 @@ def episode_record(
             "n_samples": int(trace.t_s.size),
         }
     )
+    rec.update({k: first_info[k] for k in PART_INFO_KEYS if k in first_info})
     if reference and scenario.reference_1dof:
         rec.update(reference_comparison(trace, scenario, ctrl_dt_s))
     return rec
@@ -130,7 +140,13 @@ def run_episode(
     and its trace. The serial loop below and the parallel workers
     (:mod:`inspect_env.evaluation.parallel`) both call this."""
     trace, info0 = rollout(env, policy, seed, n_steps)
-    return episode_record(trace, info0, seed, scenario, env.cfg.ctrl_dt_s, reference), trace
+    record = episode_record(trace, info0, seed, scenario, env.cfg.ctrl_dt_s, reference)
+    if scenario.coverage_incidence_deg is not None and "part" in info0:
+        from inspect_env.evaluation.part_coverage import episode_coverage
+
+        record.update(episode_coverage(trace, info0, env.intrinsics, env.cfg.ctrl_dt_s,
+                                       scenario.coverage_incidence_deg))  # fmt: skip
+    return record, trace
 
 
 # --- CLI ---------------------------------------------------------------------------------------
@@ -163,13 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="BASE",
         help=f"episode i uses seed BASE + i (default 0; BASE + i in 0..{SEED_MAX})",
     )
-    p.add_argument(
-        "--noise",
-        choices=tuple(NOISE_PRESETS),
-        default="d405",
-        help="camera depth error model (default d405; d405-no-systematic: without the "
-        "per-episode calibration error, for ablations)",
-    )
+    add_env_options(p, "noise")
     p.add_argument(
         "--policy",
         action="append",
@@ -208,19 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="episode length [s] (default: the scenario's, 15 s; scan 20 s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument(
-        "--estimator",
-        choices=("raw", "fused"),
-        default="raw",
-        help="per-frame normal estimates (default) or the base-frame fused estimate",
-    )
-    p.add_argument(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="depth + estimator (default) or the fast stand-in of "
-        "inspect_env.sensing.surrogate (image-free only)",
-    )
+    add_env_options(p, "estimator", "perception_model")
     p.add_argument(
         "--raycast",
         choices=RAYCAST_METHODS,
@@ -228,6 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the image-free ROI ray cast: mj_multiRay (default) or the analytic one "
         "(inspect_env.sensing.analytic_ray; faster on height fields, figures change slightly)",
     )
+    add_part_arguments(p)
     add_scale_out_arguments(p)
     return p
 
@@ -285,6 +284,8 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
     (``inspect_env.training.policies.load_model``). Returns the scenarios, the policies by
     folder label, and the output folder."""
     scenarios = [get_scenario(name) for name in dict.fromkeys(args.scenario)]
+    check_parts(args, scenarios)
+    scenarios = with_parts(scenarios, args)
     if args.episodes is not None and args.episodes < 1:
         raise InspectEnvError(f"--episodes must be >= 1, got {args.episodes}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
@@ -346,7 +347,10 @@ def run_policy(
         env=raycast_override(args),
         reference=policy.spec == "admittance",
     )
-    jobs = [(job(sc.name), args.episodes or sc.default_episodes) for sc in scenarios]
+    jobs = [
+        (job(sc.name, env=part_overrides(args, sc)), args.episodes or sc.default_episodes)
+        for sc in scenarios
+    ]
     names = [sc.name for sc in scenarios]
     try:
         outcome = parallel.run_eval(jobs, args.seed, out, policy.details, backend, prov)

@@ -42,13 +42,13 @@ from numpy.typing import ArrayLike, NDArray
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.intrinsics import Intrinsics
+from inspect_env.envs.cli_options import add_env_options
 from inspect_env.perception.estimator import PerceptionConfig, estimate_normal_from_realsense
 from inspect_env.real.arm import ArmBackend, ArmReading
 from inspect_env.real.bridge import check_action
 from inspect_env.real.camera import CameraBackend, DepthFrame
 from inspect_env.real.env import RealInspectEnv
 from inspect_env.real.operator_input import ProgrammaticOperator
-from inspect_env.real.options import add_estimator_option
 from inspect_env.real.recording import Cycle, Recording, RecordingError, read_recording
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
@@ -405,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
         required=True,
         help="admittance | admittance-rangecal | admittance-curvature | PATH.zip | module:attr",
     )
-    add_estimator_option(p)
+    add_env_options(p, "estimator")
     p.add_argument("--out", default=None, help="output folder (default results/replay-<time>/)")
     return p
 

@@ -49,6 +49,7 @@ from inspect_env.envs import metrics as M
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
 from inspect_env.evaluation.sweep_store import Appender, open_store
+from inspect_env.scene.part_cli import add_part_arguments, check_parts, part_overrides
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 NOMINAL = "nominal"
@@ -79,6 +80,9 @@ class SweepSpec:
     duration_s: float | None
     policy: str
     perception: str = "pipeline"
+    part: tuple[str, ...] = ()  # --part FILE ... (evaluation.part_cli), with its units, scale
+    part_units: str = "m"
+    part_scale: float = 1.0
 
 
 def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -110,6 +114,9 @@ def job_of(spec: SweepSpec, setting: dict[str, Any]) -> P.EpisodeJob:
             noise = value
         else:
             (controller if p.target == "controller" else env).append((p.key, p.override(value)))
+    if spec.part:
+        env += [("part", spec.part), ("part_scale", spec.part_scale)]
+        env.append(("part_units", spec.part_units))
     return P.EpisodeJob(
         spec.scenario,
         spec.policy,
@@ -305,9 +312,9 @@ def run(
 
 # --- CLI ---------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
+    from inspect_env.envs.cli_options import add_env_option, add_env_options
     from inspect_env.evaluation.harness import add_scale_out_arguments
     from inspect_env.scene.scenarios import SCENARIOS
-    from inspect_env.sensing.depth_noise import NOISE_PRESETS
 
     p = argparse.ArgumentParser(
         prog="inspect-env sweep",
@@ -329,7 +336,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="randomised", help=f"valid: {', '.join(SCENARIOS)}")
     p.add_argument("--episodes", type=int, default=20, metavar="N", help="per setting")
     p.add_argument("--seed", type=int, default=0, metavar="BASE", help="episode i: BASE + i")
-    p.add_argument("--noise", choices=tuple(NOISE_PRESETS), default="d405")
+    add_env_options(p, "noise")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="episode [s]")
     p.add_argument(
         "--policy",
@@ -337,15 +344,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="admittance|admittance-rangecal|PATH.zip|module:attr",
         help="the policy, built on each setting's controller",
     )
-    p.add_argument(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="depth + estimator (default) or the fast, slightly optimistic stand-in",
-    )
+    add_env_option(
+        p, "perception_model", help="depth + estimator (pipeline) or the fast, slightly "
+        "optimistic stand-in (surrogate)",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="also: resume DIR")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--list", action="store_true", help="print the parameters and exit")
+    add_part_arguments(p)
     add_scale_out_arguments(p)
     return p
 
@@ -356,7 +362,8 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
 
     if not args.param:
         raise ConfigError(f"give at least one --param NAME=SPEC; valid:\n{SP.param_table()}")
-    get_scenario(args.scenario)
+    check_parts(args, [get_scenario(args.scenario)])
+    part = dict(part_overrides(args, get_scenario(args.scenario)))
     if args.episodes < 1 or args.samples < 1:
         raise ConfigError(f"--episodes and --samples must be >= 1, got {args.episodes}, "
                           f"{args.samples}")  # fmt: skip
@@ -367,7 +374,8 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     return SweepSpec(args.mode, tuple(args.param), args.samples if args.mode == "random" else 0,
                      args.sample_seed if args.mode == "random" else 0, args.scenario,
                      args.episodes, args.seed, args.noise, args.duration, args.policy,
-                     args.perception)  # fmt: skip
+                     args.perception, part.get("part", ()), part.get("part_units", "m"),
+                     float(args.part_scale))  # fmt: skip
 
 
 def finish(out: Path, spec: SweepSpec, settings: list[dict], done: dict, plots: bool) -> str:

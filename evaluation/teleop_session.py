@@ -13,6 +13,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum, StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -118,13 +119,17 @@ class TeleopSession:
         config: TeleopConfig | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_record: Callable[[TrialRecord, list], None] | None = None,
+        env_options: dict[str, Any] | None = None,
         record_steps: bool = False,
     ) -> None:
+        """``env_options``: env options over the human-30 scene's (``--part FILE``: the user's
+        part instead of the flat plane)."""
         from inspect_env.envs.env import InspectSurfaceEnv
         from inspect_env.evaluation.dataset import EpisodeRecorder
 
         self.scenario = get_scenario("human-30")
-        self.env = InspectSurfaceEnv(**self.scenario.env_kwargs(noise, include_depth=False))
+        kwargs = {**self.scenario.env_kwargs(noise, include_depth=False), **(env_options or {})}
+        self.env = InspectSurfaceEnv(**kwargs)
         # record_steps: every step kept for a Minari dataset (inspect-env teleop --dataset)
         self.recorder = EpisodeRecorder(self.env) if record_steps else None
         self._stepped = self.recorder or self.env

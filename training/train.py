@@ -44,7 +44,8 @@ import platform
 import subprocess
 import sys
 import time
-from dataclasses import asdict
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -60,10 +61,11 @@ from inspect_env.core.extras import require
 from inspect_env.core.provenance import Provenance
 from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
+from inspect_env.envs.cli_options import add_env_option, add_env_options, env_overrides
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.registration import LITE_ENV_ID
-from inspect_env.sensing.depth_noise import NOISE_PRESETS
+from inspect_env.scene.part_cli import add_part_arguments, part_overrides
 from inspect_env.training.policies import (
     LoadedModel,
     ModelPolicy,
@@ -98,11 +100,12 @@ class SeededResets(gym.Wrapper):
 
 def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
     """``InspectSurfaceEnv`` options; training uses ``--reward`` weights, evaluation never."""
-    kw: dict[str, Any] = {"preset": args.preset, "include_depth": False, "noise": args.noise}
+    kw: dict[str, Any] = {"include_depth": False, **env_overrides(args, "preset", "noise")}
     if training and args.reward:
         kw["reward"] = from_mapping(RewardWeights, args.reward)
     if training:
-        kw["perception_model"] = args.perception
+        kw.update(env_overrides(args, "perception_model"))
+    kw.update(part_overrides(args))  # --part FILE: train on the user's part
     return kw
 
 
@@ -139,19 +142,33 @@ def make_vec_env(args: argparse.Namespace):
 
 
 # --- evaluation --------------------------------------------------------------------------------
-def evaluate_policy(
-    policy: Any, args: argparse.Namespace, env_kw: dict[str, Any] | None = None
-) -> dict[str, float]:
-    """Harness metrics of ``policy`` over ``--eval-episodes`` seeds from ``--eval-seed``, in the
-    env of ``env_kw`` (default: the evaluation env of ``args``)."""
+@dataclass(frozen=True)
+class SelectionEval:
+    """The evaluation that selects the best model while training (and the baseline's): the
+    ``env`` (``InspectSurfaceEnv`` options), ``episodes`` seeds from ``seed``, each episode
+    ``duration_s`` [s] long."""
+
+    env: Mapping[str, Any]
+    seed: int
+    episodes: int
+    duration_s: float
+
+    @classmethod
+    def of(cls, args: argparse.Namespace, env: Mapping[str, Any]) -> SelectionEval:
+        """From the ``--eval-seed``, ``--eval-episodes`` and ``--eval-s`` flags."""
+        return cls(dict(env), args.eval_seed, args.eval_episodes, args.eval_s)
+
+
+def evaluate_policy(policy: Any, spec: SelectionEval) -> dict[str, float]:
+    """Harness metrics of ``policy`` over the episodes of ``spec``."""
     from inspect_env.envs.rollout import rollout
 
-    env = InspectSurfaceEnv(**(env_kw or env_kwargs(args, training=False)))
+    env = InspectSurfaceEnv(**spec.env)
     try:
-        dt, n = env.cfg.ctrl_dt_s, int(round(args.eval_s / env.cfg.ctrl_dt_s))
+        dt, n = env.cfg.ctrl_dt_s, int(round(spec.duration_s / env.cfg.ctrl_dt_s))
         recs = []
-        for i in range(args.eval_episodes):
-            trace, _ = rollout(env, policy, args.eval_seed + i, n)
+        for i in range(spec.episodes):
+            trace, _ = rollout(env, policy, spec.seed + i, n)
             recs.append(M.episode_metrics(trace, dt, env.cfg.v_max_mps))
     finally:
         env.close()
@@ -169,7 +186,12 @@ def evaluate_model(model: Any, args: argparse.Namespace, out: Path) -> dict[str,
     """:func:`evaluate_policy` of an SB3 ``model`` in training, as the residual policy that
     :mod:`inspect_env.training.policies` will load it as (the harness callback's evaluation)."""
     loaded = LoadedModel(model, args.algo.upper(), out, {}, residual_config(args), False)
-    return evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), args)
+    return evaluate_policy(ModelPolicy(loaded, AdmittanceConfig()), selection_eval(args))
+
+
+def selection_eval(args: argparse.Namespace) -> SelectionEval:
+    """The evaluation of ``args``: its eval flags in the evaluation env (no reward weights)."""
+    return SelectionEval.of(args, env_kwargs(args, training=False))
 
 
 # --- model and run config ----------------------------------------------------------------------
@@ -330,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     add = p.add_argument
     add("--first-round", action="store_true", help="this path (implied by a JSON --config)")
     add("--config", type=Path, help="JSON file of these options (flags override it)")
+    add_part_arguments(p)
     add("--algo", choices=("sac", "ppo"), default="sac", help="RL algorithm")
     add("--timesteps", type=int, default=45_000, help="env steps in all (default 45000)")
     add("--n-envs", type=int, default=2, help="parallel training envs")
@@ -346,16 +369,13 @@ def build_parser() -> argparse.ArgumentParser:
     add("--eval-s", type=float, default=8.0, help="evaluation episode length [s]")
     add("--checkpoint-every", type=int, default=20_000, help="env steps between checkpoints")
     add("--episode-s", type=float, default=8.0, help="training episode length [s]")
-    add("--preset", choices=("randomised", "paper"), default="randomised", help="env preset")
-    add("--noise", choices=tuple(NOISE_PRESETS), default="d405", help="depth error model")
-    add(
-        "--perception",
-        choices=("pipeline", "surrogate"),
-        default="pipeline",
-        help="perception of the TRAINING envs: depth + estimator (default) or the fast "
-        "stand-in (inspect_env.sensing.surrogate, about 6x the env steps/s, see `inspect-env "
-        "bench env`); evaluation always "
-        "uses the pipeline",
+    add_env_options(p, "preset", "noise")
+    add_env_option(
+        p,
+        "perception_model",
+        help="perception of the TRAINING envs: depth + estimator (pipeline) or the fast "
+        "stand-in (surrogate: inspect_env.sensing.surrogate, about 6x the env steps/s, see "
+        "`inspect-env bench env`); evaluation always uses the pipeline",
     )
     add(
         "--reward",
@@ -494,7 +514,7 @@ def train(args: argparse.Namespace, argv: list[str]) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     run_config = make_run_config(args, argv)
     run_config["provenance"] = provenance.as_dict(complete=False)  # best.json until the end
-    baseline = evaluate_policy(AdmittancePolicy(AdmittanceConfig()), args)
+    baseline = evaluate_policy(AdmittancePolicy(AdmittanceConfig()), selection_eval(args))
     run_config["baseline_eval"] = baseline
     venv = make_vec_env(args)
     t0 = time.time()

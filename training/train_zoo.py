@@ -46,6 +46,7 @@ import gymnasium as gym
 
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.envs.cli_options import add_env_option
 from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
@@ -160,9 +161,10 @@ def build_parser() -> argparse.ArgumentParser:
     add("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     add("--eval-every", type=int, default=50_000, help="env steps between evaluations")
     add("--eval-s", type=float, default=15.0, help="evaluation episode length [s]")
-    add(
-        "--eval-perception",
-        choices=("surrogate", "pipeline"),
+    add_env_option(
+        p,
+        "perception_model",
+        flag="--eval-perception",
         default="surrogate",
         help="perception of the learning-curve evaluations: the fast stand-in the shipped "
         "files train on, or the depth image + estimator (about 6x slower); held-out results: "
@@ -305,19 +307,16 @@ def evaluator(args: argparse.Namespace, hp: dict[str, Any], run_config: dict[str
     """``evaluate(model) -> metrics`` on the selection seeds (``inspect_env.training.train``
     metrics)."""
     from inspect_env.training.policies import LoadedModel, ModelPolicy
-    from inspect_env.training.train import evaluate_policy
+    from inspect_env.training.train import SelectionEval, evaluate_policy
 
-    ns = argparse.Namespace(
-        eval_s=args.eval_s, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed
-    )
-    env_kw = eval_env_kwargs(hp, args.eval_perception)
+    spec = SelectionEval.of(args, eval_env_kwargs(hp, args.eval_perception))
     io = io_config(hp)
 
     def evaluate(model: Any) -> dict[str, float]:
         loaded = LoadedModel(
             model, args.algo.upper(), Path("."), run_config, io.residual_config(), False, io
         )
-        return evaluate_policy(ModelPolicy(loaded), ns, env_kw)
+        return evaluate_policy(ModelPolicy(loaded), spec)
 
     return evaluate
 
@@ -350,12 +349,10 @@ def run_config_of(args, hp, raw_hp, argv, seed) -> dict[str, Any]:
 def baseline_eval(args: argparse.Namespace, hp: dict[str, Any]) -> dict[str, float]:
     """The admittance law on the selection seeds, as the curves' reference."""
     from inspect_env.controllers.policy import AdmittancePolicy
-    from inspect_env.training.train import evaluate_policy
+    from inspect_env.training.train import SelectionEval, evaluate_policy
 
-    ns = argparse.Namespace(
-        eval_s=args.eval_s, eval_episodes=args.eval_episodes, eval_seed=args.eval_seed
-    )
-    return evaluate_policy(AdmittancePolicy(), ns, eval_env_kwargs(hp, args.eval_perception))
+    spec = SelectionEval.of(args, eval_env_kwargs(hp, args.eval_perception))
+    return evaluate_policy(AdmittancePolicy(), spec)
 
 
 def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> Path:

@@ -30,14 +30,15 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.task import TASK
-from inspect_env.real.options import add_estimator_option
 from inspect_env.real.outcome import EXIT_REFUSED, BridgeResult
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
+from inspect_env.scene.part_cli import add_part_arguments
 
 if TYPE_CHECKING:
     from inspect_env.real.bridge import Bridge
@@ -94,6 +95,8 @@ def bounded_float(name: str, ceiling: float, unit: str) -> Callable[[str], float
 
 
 def _bridge_parser() -> argparse.ArgumentParser:
+    from inspect_env.envs.cli_options import add_env_options
+
     p = argparse.ArgumentParser(
         prog="inspect-env bridge",
         description="Run a policy on a UR e-Series arm (or the loopback twin) through ur_rtde "
@@ -133,6 +136,7 @@ def _bridge_parser() -> argparse.ArgumentParser:
         help="the D405 over USB, or the twin's rendered scene (give the twin's --scenario/--seed)",
     )
     p.add_argument("--scenario", default="human-30", help="twin camera: the twin's scenario")
+    add_part_arguments(p)  # twin camera: the twin's part
     p.add_argument("--seed", type=int, default=0, help="twin camera: the twin's seed")
     p.add_argument(
         "--fps", type=int, default=30, choices=[30, 60, 90], help="camera and control rate [Hz]"
@@ -165,7 +169,7 @@ def _bridge_parser() -> argparse.ArgumentParser:
         help="a simulated scanning operator (the scan scenarios' raster) at MPS [m/s], "
         "drawn from --seed; instead of --keyboard",
     )
-    add_estimator_option(p)
+    add_env_options(p, "estimator")
     p.add_argument(
         "--servo",
         choices=["rtde", "moveit"],
@@ -178,11 +182,10 @@ def _bridge_parser() -> argparse.ArgumentParser:
 def _camera(args: argparse.Namespace, arm: Any) -> Any:
     from inspect_env.real.camera import RealSenseCamera, RealSenseConfig
     from inspect_env.twin.camera import TwinCamera
-    from inspect_env.twin.mujoco_backend import TwinSceneConfig
 
     if args.camera == "realsense":
         return RealSenseCamera(RealSenseConfig(fps=args.fps)).start()
-    cam = TwinCamera(TwinSceneConfig(args.scenario, args.seed), lambda: arm.read().q, args.fps)
+    cam = TwinCamera(_twin_scene(args), lambda: arm.read().q, args.fps)
     cam.check_scene(args.robot)
     return cam.start()
 
@@ -370,13 +373,24 @@ def _twin_parser() -> argparse.ArgumentParser:
         help="play the servo of this calibration file (inspect-env calibrate ... --out FILE); "
         "the --servo-* flags override it",
     )
+    add_part_arguments(p)
     return p
+
+
+def _twin_scene(args: argparse.Namespace, **options: Any) -> Any:
+    """The twin's scene (``TwinSceneConfig``) of ``--scenario``, ``--seed``, the part flags and
+    ``options`` (its other fields)."""
+    from inspect_env.twin.mujoco_backend import TwinSceneConfig
+
+    files = tuple(str(Path(f).expanduser().resolve()) for f in dict.fromkeys(args.part or ()))
+    return TwinSceneConfig(args.scenario, args.seed, part=files, part_units=args.part_units,
+                           part_scale=float(args.part_scale), **options)  # fmt: skip
 
 
 def twin_main(argv: list[str] | None = None) -> int:
     """``inspect-env twin``: the MuJoCo twin on a loopback address until Ctrl-C."""
     from inspect_env.twin import ControllerConfig, TwinServer
-    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, TwinSceneConfig, twin_serial
+    from inspect_env.twin.mujoco_backend import MujocoTwinBackend, twin_serial
 
     args = _twin_parser().parse_args(argv)
     if args.seed < 0:
@@ -390,9 +404,8 @@ def twin_main(argv: list[str] | None = None) -> int:
         )
         return EXIT_REFUSED
     try:
-        scene = TwinSceneConfig(
-            args.scenario,
-            args.seed,
+        scene = _twin_scene(
+            args,
             servo_latency_s=args.servo_latency_s,
             servo_gain=args.servo_gain,
             servo_time_constant_s=args.servo_time_constant_s,

@@ -1,13 +1,62 @@
-"""Configuration of ``InspectSurfaceEnv``: one frozen dataclass, presets, reward weights."""
+"""Configuration of ``InspectSurfaceEnv``: one frozen dataclass, presets, reward weights.
+
+``EnvConfig`` holds the scene's fields and nested groups, each a frozen config of its own:
+``servo`` (:class:`ServoOptions`), ``depth_noise`` (:class:`NoiseOptions`), ``observation``
+(:class:`ObservationOptions`), ``sensing`` (:class:`SensingOptions`), ``operator``,
+``perception`` (the estimator's) and ``reward``. :func:`make_config` (what ``gym.make`` and
+``InspectSurfaceEnv(**options)`` call) takes fields, groups (a config, or a mapping of its
+fields merged onto the preset's) and the flat keys of ``FLAT_KEYS`` that predate the groups
+(``noise="ideal"``, ``servo_gain=(0.9, 1.1)``, ...), which also read through as properties
+(``cfg.noise``); :func:`replace_config` changes a built config by the same keys. Unknown keys
+are refused with the valid ones; a flat key that disagrees with its group given in the same
+call is refused.
+
+Adding an option (one declaration; validation, the CLIs and the sweep read it):
+
+1. Declare it where it belongs, in a group or in ``EnvConfig``, with its range::
+
+       depth_obs_px: int | None = option(
+           None, help="side of the observed depth image", units="px", low=8, high=424,
+           integer=True, optional=True,
+       )
+
+   :func:`~inspect_env.core.config.option` takes ``help``, ``units``, ``low``/``high``
+   (``low_open``), ``integer``, ``choices`` (a typed choice: a ``Literal`` and its tuple from
+   ``get_args``, as ``Estimator``/``ESTIMATORS`` below), ``pair`` (a ``(lo, hi)`` range drawn
+   per episode), ``optional`` (``None`` valid) and ``flag`` (its CLI flag, else ``--name``).
+   ``check_options`` in ``__post_init__`` checks the range; a value that is neither a number, a
+   pair nor a choice (a (w, h) size, say) is declared with ``help`` only, and it and checks
+   across fields go in a small ``_check_<topic>(self)`` helper called from ``__post_init__``.
+   Keep new fields in their own block (a comment naming the feature), so parallel additions
+   merge as separate hunks.
+2. A command line that offers it: ``add_env_options(parser, "depth_obs_px")`` and
+   ``env_overrides(args, "depth_obs_px")`` (:mod:`inspect_env.envs.cli_options`).
+3. A sweep over it: one ``declared("env", "depth_obs_px")`` line in
+   ``evaluation/sweep_params.py`` (with a narrower range and why, if the valid one is too wide).
+4. A new group: a frozen dataclass whose ``__post_init__`` calls ``check_options``, a field
+   ``name: Group = field(default_factory=Group)`` on ``EnvConfig`` and an entry in ``GROUPS``
+   (so a mapping is accepted); flat aliases only for keys that already exist.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
-from inspect_env.core.config import from_mapping, require
+from inspect_env.core.config import (
+    Option,
+    check_keys,
+    check_options,
+    from_mapping,
+    option,
+    options_of,
+    require,
+)
 from inspect_env.core.constants import CONTROLLER_PERIOD_S
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.task import CTRL_RATES_HZ, TASK, TaskSpec
@@ -17,8 +66,36 @@ from inspect_env.scene.surfaces import SURFACE_KINDS, SURFACE_REGISTRY
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.sensing.raycast import RAYCAST_METHODS
 
-PRESETS = ("paper", "randomised")
-__all__ = ["CTRL_RATES_HZ", "EnvConfig", "RewardWeights", "make_config", "paper_overrides"]
+# The typed choices: each ``Literal`` is the field's type, its tuple the valid values.
+Preset = Literal["paper", "randomised"]
+PRESETS: tuple[Preset, ...] = get_args(Preset)
+Estimator = Literal["raw", "fused"]
+ESTIMATORS: tuple[Estimator, ...] = get_args(Estimator)
+PerceptionModel = Literal["pipeline", "surrogate"]
+PERCEPTION_MODELS: tuple[PerceptionModel, ...] = get_args(PerceptionModel)
+DepthSource = Literal["auto", "render", "raycast"]
+DEPTH_SOURCES: tuple[DepthSource, ...] = get_args(DepthSource)
+
+__all__ = [
+    "CTRL_RATES_HZ",
+    "DEPTH_SOURCES",
+    "ESTIMATORS",
+    "PERCEPTION_MODELS",
+    "PRESETS",
+    "FLAT_KEYS",
+    "GROUPS",
+    "EnvConfig",
+    "NoiseOptions",
+    "ObservationOptions",
+    "RewardWeights",
+    "SensingOptions",
+    "ServoOptions",
+    "declared_field",
+    "declared_option",
+    "make_config",
+    "paper_overrides",
+    "replace_config",
+]
 
 
 @dataclass(frozen=True)
@@ -51,57 +128,164 @@ class RewardWeights:
     operator_tracking: float = -1.0
 
 
-def _require_range(name: str, value: Any, low: float = -math.inf, high: float = math.inf) -> None:
-    """``value`` is a (lo, hi) pair of numbers with low <= lo <= hi <= high, or ConfigError."""
-    ok = (
-        isinstance(value, tuple | list)
-        and len(value) == 2
-        and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
+# --- nested option groups (each a frozen config; flat gym.make keys map into them, FLAT_KEYS) -
+@dataclass(frozen=True)
+class ServoOptions:
+    """The simulated speedL servo, drawn per episode (``scene.episode``): latency and tracking
+    gain as ``(lo, hi)`` ranges, the acceleration ``a`` of every ``speedL``."""
+
+    latency_s: tuple[float, float] = option(
+        (0.0, 0.02), help="speedL servo latency", units="s", low=0.0, high=0.2, pair=True
     )
-    require(ok, f"{name} must be a (low, high) pair of numbers, got {value!r}")
-    require(
-        low <= value[0] <= value[1] <= high,
-        f"{name} must satisfy {low} <= low <= high <= {high}, got {tuple(value)}",
+    gain: tuple[float, float] = option(
+        (0.95, 1.05), help="speedL servo gain", low=0.5, high=1.5, pair=True
     )
+    acceleration: float = option(
+        1.0, help="speedL acceleration a", units="m/s^2, rad/s^2", low=0.0, low_open=True
+    )
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("servo"))
+
+
+@dataclass(frozen=True)
+class NoiseOptions:
+    """The camera's depth error model: a preset of ``sensing.depth_noise``, its random error
+    terms' scales drawn per episode (``randomise``), all times ``scale``."""
+
+    preset: str = option(
+        "d405", help="camera depth error model (d405-no-systematic: without the per-episode "
+        "calibration error, for ablations)", choices=tuple(NOISE_PRESETS), flag="--noise",
+    )  # fmt: skip
+    randomise: bool = option(True, help="scale each error term by U(0.5, 1.5) per episode")
+    # the axial, correlated, systematic, flying-pixel and hole scales, after the episode draw
+    scale: float = option(1.0, help="multiplies the random depth error terms", low=0.0, high=10.0)
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("depth_noise"))
+
+
+@dataclass(frozen=True)
+class ObservationOptions:
+    """What the policy observes and where the perception's depth comes from."""
+
+    include_depth: bool = option(True, help="the depth image in the observation")
+    depth_source: DepthSource = option(
+        "auto", help="depth of the perception: the full-frame render, the ray-cast ROI (fast) "
+        "or auto (ray cast unless the image is observed)", choices=DEPTH_SOURCES,
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        # include_depth with depth_source "raycast" is EnvConfig's to refuse: it is right with
+        # depth_obs_source "raycast" (the observation ray-cast too)
+        check_options(self, names=_flat_names("observation"))
+
+
+@dataclass(frozen=True)
+class SensingOptions:
+    """How the surface normal is estimated: the perception model and the estimator."""
+
+    model: PerceptionModel = option(
+        "pipeline", help="depth (rendered or ray-cast) + estimator (pipeline) or the fast "
+        "stand-in of inspect_env.sensing.surrogate (surrogate, image-free only)",
+        choices=PERCEPTION_MODELS, flag="--perception",
+    )  # fmt: skip
+    estimator: Estimator = option(
+        "raw", help="per-frame normal estimates (raw) or the base-frame fused estimate "
+        "(inspect_env.perception.fusion)", choices=ESTIMATORS, flag="--estimator",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_options(self, names=_flat_names("sensing"))
+
+
+GROUPS: dict[str, type] = {
+    "servo": ServoOptions,
+    "depth_noise": NoiseOptions,
+    "observation": ObservationOptions,
+    "sensing": SensingOptions,
+    "operator": OperatorConfig,
+    "perception": PerceptionConfig,
+    "reward": RewardWeights,
+}
+# The flat gym.make keywords (as before the groups) -> (group, field): accepted by make_config
+# and readable as properties of EnvConfig.
+FLAT_KEYS: dict[str, tuple[str, str]] = {
+    "servo_latency_s": ("servo", "latency_s"),
+    "servo_gain": ("servo", "gain"),
+    "servo_acceleration": ("servo", "acceleration"),
+    "noise": ("depth_noise", "preset"),
+    "randomise_noise": ("depth_noise", "randomise"),
+    "noise_scale": ("depth_noise", "scale"),
+    "include_depth": ("observation", "include_depth"),
+    "depth_source": ("observation", "depth_source"),
+    "perception_model": ("sensing", "model"),
+    "estimator": ("sensing", "estimator"),
+}
+
+
+def _flat_names(group: str) -> dict[str, str]:
+    """Field -> flat key of ``group``: its errors name the key a user most likely typed."""
+    return {sub: flat for flat, (g, sub) in FLAT_KEYS.items() if g == group}
 
 
 @dataclass(frozen=True)
 class EnvConfig:
     """Everything an episode depends on. Presets: ``paper`` (flat plane, the paper's set-up)
-    and ``randomised`` (every surface kind, camera error terms, servo and mount errors)."""
+    and ``randomised`` (every surface kind, camera error terms, servo and mount errors).
 
-    preset: str = "randomised"
+    Each field declared with :func:`~inspect_env.core.config.option` carries its range, units
+    and help; ``__post_init__`` checks them (``check_options``), the CLIs offer them
+    (``cli_options``) and the sweep takes its ranges from them (module docstring).
+    """
+
+    preset: Preset = option("randomised", help="scene preset", choices=PRESETS)
     surface_kinds: tuple[str, ...] = SURFACE_KINDS
-    plane_tilt_deg: tuple[float, float] = (0.0, 60.0)
-    radius_m: tuple[float, float] | None = None  # curved kinds' radius range (None: theirs)
-    initial_error_deg: tuple[float, float] = (5.0, 45.0)
-    roll_deg: tuple[float, float] = (-30.0, 30.0)
-    anchor_jitter_m: float = 0.06
+    plane_tilt_deg: tuple[float, float] = option(
+        (0.0, 60.0), help="plane tilt", units="deg", low=0.0, high=75.0, pair=True
+    )
+    radius_m: tuple[float, float] | None = option(
+        None, help="curved kinds' radius range (None: each kind's own)", units="m", low=0.02,
+        high=2.0, pair=True, optional=True,
+    )  # fmt: skip
+    initial_error_deg: tuple[float, float] = option(
+        (5.0, 45.0), help="start error", units="deg", low=0.0, high=80.0,
+        pair=True,
+    )  # fmt: skip
+    roll_deg: tuple[float, float] = option(
+        (-30.0, 30.0), help="camera roll", units="deg", pair=True
+    )
+    anchor_jitter_m: float = option(
+        0.06, help="jitter of the surface anchor", units="m", low=0.0, high=0.2
+    )
     standoff_m: float = TASK.standoff_m  # the task's (core.task), here and in .task
-    ctrl_hz: int = TASK.ctrl_hz
-    sim_dt_s: float = 0.002
-    perception_latency_frames: int = 1
+    ctrl_hz: int = TASK.ctrl_hz  # valid: CTRL_RATES_HZ (TaskSpec checks it)
+    sim_dt_s: float = option(
+        0.002, help="physics step", units="s", low=0.0, high=CONTROLLER_PERIOD_S, low_open=True
+    )
+    perception_latency_frames: int = option(
+        1, help="frames between capture and estimate", low=0, integer=True
+    )
     resolution: tuple[int, int] = (424, 240)
-    noise: str = "d405"
-    randomise_noise: bool = True  # scale each error term by U(0.5, 1.5) per episode
-    # multiplies the scales of the random error terms (axial, correlated, systematic, flying
-    # pixels, holes) on top of the preset and the per-episode draw; for sweeps of sensor quality
-    noise_scale: float = 1.0
-    servo_latency_s: tuple[float, float] = (0.0, 0.02)
-    servo_gain: tuple[float, float] = (0.95, 1.05)
-    mount_error_deg: float = 0.3  # camera-mount rotation error unknown to the controller
-    mount_error_m: float = 0.002
-    servo_acceleration: float = 1.0  # speedL a [m/s^2, rad/s^2]
+    mount_error_deg: float = option(
+        0.3, help="camera-mount rotation error unknown to the controller", units="deg", low=0.0,
+        high=10.0,
+    )  # fmt: skip
+    mount_error_m: float = option(
+        0.002, help="camera-mount offset error unknown to the controller", units="m", low=0.0,
+        high=0.05,
+    )  # fmt: skip
     v_max_mps: float = TASK.v_max_mps  # camera speed limit (speed_violation term)
-    include_depth: bool = True
-    depth_source: str = "auto"  # "render" | "raycast" (ROI only, fast) | "auto"
-    estimator: str = "raw"  # "raw" per-frame estimates | "fused" (inspect_env.perception.fusion)
-    # "pipeline": depth (rendered or ray-cast) + estimate_normal; "surrogate": the fast stand-in
-    # of inspect_env.sensing.surrogate (image-free only)
-    perception_model: str = "pipeline"
+    servo: ServoOptions = field(default_factory=ServoOptions)
+    depth_noise: NoiseOptions = field(default_factory=NoiseOptions)
+    observation: ObservationOptions = field(default_factory=ObservationOptions)
+    sensing: SensingOptions = field(default_factory=SensingOptions)
     operator: OperatorConfig = field(default_factory=OperatorConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)  # the estimator's
-    lost_view_timeout_s: float = 1.0
+    lost_view_timeout_s: float = option(
+        1.0, help="time without a view of the surface that ends the episode", units="s",
+        low=0.0, high=math.inf, low_open=True,
+    )  # fmt: skip
     terminate_on_lost_view: bool = True
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
@@ -113,6 +297,16 @@ class EnvConfig:
     # "raycast" (only the observation's pixels ray-cast, and perception on the ray-cast ROI
     # as in the image-free env: no render at all)
     depth_obs_source: str = "render"
+    # --- a part given as a mesh file (issue 23; inspect_env.scene.part, part_start) ----------
+    # Mesh files (STL, OBJ, PLY), one drawn per episode instead of surface_kinds; () for none.
+    part: tuple[str, ...] = ()
+    part_units: str = "m"  # the files' units: m, mm or in
+    part_scale: float = 1.0  # times the units
+    part_normals: str = "auto"  # truth normals: auto (smooth, sharp at creases), smooth, faceted
+    part_yaw_deg: tuple[float, float] = (-180.0, 180.0)  # about the world vertical
+    part_tilt_deg: tuple[float, float] = (0.0, 10.0)  # away from the file's +z up
+    part_jitter_m: float = 0.05  # of the part's centre in x, y
+    part_scan_margin_m: float = 0.0  # room around a start the optical axis must find on the part
 
     # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
@@ -121,34 +315,14 @@ class EnvConfig:
     calibration: str | None = None
 
     def __post_init__(self) -> None:
+        _check_part_options(self)
         _check_calibration(self.calibration)
+        for group, cls in GROUPS.items():
+            require(isinstance(getattr(self, group), cls),
+                    f"{group} must be a {cls.__name__} (or a mapping of its fields), "
+                    f"got {type(getattr(self, group)).__name__}")  # fmt: skip
+        check_options(self)
         _check_speed_options(self)
-        require(self.preset in PRESETS, f"preset must be one of {PRESETS}, got {self.preset!r}")
-        for name in ("plane_tilt_deg", "initial_error_deg", "roll_deg"):
-            _require_range(name, getattr(self, name))
-        _require_range("servo_latency_s", self.servo_latency_s, low=0.0, high=0.2)
-        _require_range("servo_gain", self.servo_gain, low=0.5, high=1.5)
-        require(
-            0 < self.sim_dt_s <= CONTROLLER_PERIOD_S,
-            f"sim_dt_s must lie in (0, {CONTROLLER_PERIOD_S}] s (the UR servo period), "
-            f"got {self.sim_dt_s!r}",
-        )
-        require(
-            0 <= self.mount_error_deg <= 10,
-            f"mount_error_deg must lie in [0, 10] deg, got {self.mount_error_deg!r}",
-        )
-        require(
-            0 <= self.mount_error_m <= 0.05,
-            f"mount_error_m must lie in [0, 0.05] m, got {self.mount_error_m!r}",
-        )
-        require(
-            0 <= self.anchor_jitter_m <= 0.2,
-            f"anchor_jitter_m must lie in [0, 0.2] m, got {self.anchor_jitter_m!r}",
-        )
-        require(
-            math.isfinite(self.servo_acceleration) and self.servo_acceleration > 0,
-            f"servo_acceleration must be > 0 m/s^2, got {self.servo_acceleration!r}",
-        )
         self.task  # noqa: B018  (TaskSpec checks v_max, standoff, rate and workspace)
         kinds = self.surface_kinds
         require(
@@ -161,45 +335,26 @@ class EnvConfig:
         )
         bad = [k for k in kinds if k not in SURFACE_REGISTRY]
         require(not bad, f"unknown surface kinds {bad}; valid: {', '.join(SURFACE_REGISTRY)}")
-        require(self.noise in NOISE_PRESETS, f"noise must be one of {tuple(NOISE_PRESETS)}")
-        require(self.estimator in ("raw", "fused"), "estimator must be 'raw' or 'fused'")
-        require(
-            self.depth_source in ("auto", "render", "raycast"),
-            "depth_source must be 'auto', 'render' or 'raycast'",
-        )
-        lo, hi = self.initial_error_deg
-        require(
-            0 <= lo <= hi <= 80, f"initial_error_deg must satisfy 0 <= lo <= hi <= 80, got {lo, hi}"
-        )
-        require(
-            0 <= self.plane_tilt_deg[0] <= self.plane_tilt_deg[1] <= 75, "plane_tilt_deg in [0, 75]"
-        )
-        if self.radius_m is not None:
-            r_lo, r_hi = self.radius_m
-            require(
-                0.02 <= r_lo <= r_hi <= 2.0,
-                f"radius_m must be 0.02 <= lo <= hi <= 2 m, got {r_lo, r_hi}",
-            )
-        require(self.perception_latency_frames >= 0, "perception_latency_frames must be >= 0")
-        require(
-            isinstance(self.noise_scale, int | float) and 0 <= self.noise_scale <= 10,
-            f"noise_scale must be a number in [0, 10], got {self.noise_scale!r}",
-        )
-        require(
-            self.sim_dt_s > 0 and self.lost_view_timeout_s > 0, "sim_dt_s, lost_view_timeout_s > 0"
-        )
-        require(
-            self.perception_model in ("pipeline", "surrogate"),
-            f"perception_model must be 'pipeline' or 'surrogate', got {self.perception_model!r}",
-        )
-        if self.include_depth and self.perception_model == "surrogate":
-            raise ConfigError(
-                "perception_model 'surrogate' makes no depth image: use include_depth=False"
-            )
         if self.include_depth and self.depth_source == "raycast" and not self._obs_raycast:
             raise ConfigError(
                 "include_depth needs the full frame: use depth_source 'render' or 'auto'"
             )
+        if self.include_depth and self.perception_model == "surrogate":
+            raise ConfigError(
+                "perception_model 'surrogate' makes no depth image: use include_depth=False"
+            )
+
+    # The flat spellings, read through to the groups (FLAT_KEYS).
+    servo_latency_s = property(lambda self: self.servo.latency_s)
+    servo_gain = property(lambda self: self.servo.gain)
+    servo_acceleration = property(lambda self: self.servo.acceleration)
+    noise = property(lambda self: self.depth_noise.preset)
+    randomise_noise = property(lambda self: self.depth_noise.randomise)
+    noise_scale = property(lambda self: self.depth_noise.scale)
+    include_depth = property(lambda self: self.observation.include_depth)
+    depth_source = property(lambda self: self.observation.depth_source)
+    perception_model = property(lambda self: self.sensing.model)
+    estimator = property(lambda self: self.sensing.estimator)
 
     @property
     def task(self) -> TaskSpec:
@@ -233,6 +388,65 @@ class EnvConfig:
         return "raycast" if self.uses_raycast else "render"
 
 
+def _check_part_options(cfg: EnvConfig) -> None:
+    """Normalise ``part`` to a tuple of path strings and check the part options' ranges (the
+    files themselves are read by the env: ``inspect_env.scene.part.load_part``)."""
+    from pathlib import Path
+
+    from inspect_env.scene.part import PART_NORMALS, PART_UNITS
+
+    part = cfg.part
+    if isinstance(part, str | Path):
+        part = (part,)
+    require(
+        isinstance(part, tuple | list) and all(isinstance(p, str | Path) for p in part),
+        f"part must be a mesh file or a list of them, got {cfg.part!r}",
+    )
+    object.__setattr__(cfg, "part", tuple(str(p) for p in part))
+    require(cfg.part_units in PART_UNITS, f"part_units must be one of {tuple(PART_UNITS)}")
+    require(
+        isinstance(cfg.part_scale, int | float) and math.isfinite(cfg.part_scale)
+        and cfg.part_scale > 0,
+        f"part_scale must be a number > 0, got {cfg.part_scale!r}",
+    )  # fmt: skip
+    require(cfg.part_normals in PART_NORMALS, f"part_normals must be one of {PART_NORMALS}")
+    for name, low, high in (("part_yaw_deg", -360.0, 360.0), ("part_tilt_deg", 0.0, 90.0)):
+        value = getattr(cfg, name)
+        ok = (
+            isinstance(value, tuple | list) and len(value) == 2
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
+            and low <= value[0] <= value[1] <= high
+        )  # fmt: skip
+        require(ok, f"{name} must be a (low, high) pair with {low} <= low <= high <= {high}, "
+                    f"got {value!r}")  # fmt: skip
+    require(0 <= cfg.part_jitter_m <= 0.3, "part_jitter_m must lie in [0, 0.3] m")
+    require(0 <= cfg.part_scan_margin_m <= 0.5, "part_scan_margin_m must lie in [0, 0.5] m")
+
+
+def _groups_built(kwargs: Mapping[str, Any]) -> dict[str, Any]:
+    """Constructor keywords with the flat keys moved into their groups and group mappings
+    built into group configs (on the group's defaults)."""
+    out = nest(kwargs)
+    for group, cls in GROUPS.items():
+        if isinstance(out.get(group), Mapping):
+            out[group] = from_mapping(cls, out[group])
+    return out
+
+
+def _init_with_flat_keys(init: Any) -> Any:
+    """``EnvConfig(...)`` takes the flat keys and group mappings too, as ``make_config`` does
+    (``EnvConfig(include_depth=False)`` predates the groups)."""
+
+    @functools.wraps(init)
+    def __init__(self: EnvConfig, *args: Any, **kwargs: Any) -> None:
+        init(self, *args, **_groups_built(kwargs))
+
+    return __init__
+
+
+EnvConfig.__init__ = _init_with_flat_keys(EnvConfig.__init__)  # type: ignore[method-assign]
+
+
 def _check_calibration(path: Any) -> None:
     """``calibration`` must be None or a readable calibration file (``ConfigError`` says why)."""
     if path is None:
@@ -242,6 +456,8 @@ def _check_calibration(path: Any) -> None:
     from inspect_env.envs.calibration_file import load_calibration
 
     load_calibration(path)
+
+
 def _check_speed_options(cfg: EnvConfig) -> None:
     """The speed options' checks (one block, kept apart from the rest)."""
     require(
@@ -274,14 +490,87 @@ def paper_overrides() -> dict[str, Any]:
 
 
 def make_config(preset: str = "randomised", **options: Any) -> EnvConfig:
-    """An ``EnvConfig`` of ``preset`` with ``options`` on top (unknown keys are rejected)."""
+    """An ``EnvConfig`` of ``preset`` with ``options`` on top: fields, groups (a config or a
+    mapping of its fields, merged onto the preset's) and the flat keys of ``FLAT_KEYS``.
+    Unknown keys are refused with the valid ones; so is a flat key that disagrees with its
+    group given in the same call (``noise="ideal", depth_noise={"preset": "d405"}``)."""
     if preset not in PRESETS:
         raise ConfigError(f"unknown preset {preset!r}; valid: {', '.join(PRESETS)}")
-    base = paper_overrides() if preset == "paper" else {}
-    if isinstance(options.get("operator"), dict):
-        options["operator"] = from_mapping(OperatorConfig, options["operator"])
-    if isinstance(options.get("reward"), dict):
-        options["reward"] = from_mapping(RewardWeights, options["reward"])
-    if isinstance(options.get("perception"), dict):
-        options["perception"] = from_mapping(PerceptionConfig, options["perception"])
-    return from_mapping(EnvConfig, {**base, "preset": preset}, **options)
+    unknown = sorted(k for k in options if k not in FIELDS and k not in FLAT_KEYS)
+    if unknown:
+        raise ConfigError(
+            f"unknown EnvConfig option(s) {unknown}; valid options: {', '.join(FIELDS)}; "
+            f"flat keys: {', '.join(FLAT_KEYS)}"
+        )
+    base = nest(paper_overrides()) if preset == "paper" else {}
+    merged: dict[str, Any] = {**base, "preset": preset}
+    for key, value in nest(options).items():
+        if key in GROUPS and isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    for group, cls in GROUPS.items():
+        if isinstance(merged.get(group), Mapping):
+            merged[group] = from_mapping(cls, merged[group])
+    return from_mapping(EnvConfig, merged)
+
+
+def replace_config(cfg: EnvConfig, **changes: Any) -> EnvConfig:
+    """``cfg`` with ``changes``: fields, groups (a config replaces one, a mapping changes some
+    of its fields) and flat keys, checked as :func:`make_config` checks them
+    (``dataclasses.replace`` knows the fields only, not the flat keys)."""
+    unknown = sorted(k for k in changes if k not in FIELDS and k not in FLAT_KEYS)
+    if unknown:
+        raise ConfigError(f"unknown EnvConfig option(s) {unknown}; valid options: "
+                          f"{', '.join(FIELDS)}; flat keys: {', '.join(FLAT_KEYS)}")  # fmt: skip
+    nested = nest(changes)
+    for group, cls in GROUPS.items():
+        if isinstance(nested.get(group), Mapping):
+            check_keys(cls, nested[group])
+            nested[group] = dataclasses.replace(getattr(cfg, group), **nested[group])
+    return dataclasses.replace(cfg, **nested)
+
+
+def nest(options: Mapping[str, Any]) -> dict[str, Any]:
+    """``options`` with each flat key moved into its group (as a mapping, or checked against
+    a group config given too); ``ConfigError`` where a flat key and its group disagree."""
+    out = {k: v for k, v in options.items() if k not in FLAT_KEYS}
+    for key, value in options.items():
+        if key not in FLAT_KEYS:
+            continue
+        group, sub = FLAT_KEYS[key]
+        given = out.get(group)
+        if given is None:
+            out[group] = {sub: value}
+            continue
+        has = sub in given if isinstance(given, Mapping) else hasattr(given, sub)
+        other = (given[sub] if isinstance(given, Mapping) else getattr(given, sub)) if has else None
+        if has and other != value:
+            raise ConfigError(
+                f"{key}={value!r} disagrees with {group}.{sub}={other!r} given too: "
+                "give one of them"
+            )
+        if isinstance(given, Mapping):
+            out[group] = {**given, sub: value}
+    return out
+
+
+FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EnvConfig))
+
+
+def declared_field(name: str) -> dataclasses.Field:
+    """The declared field of ``EnvConfig`` named ``name``: a field, a flat key
+    (``noise_scale``) or a dotted group field (``operator.speed_mps``); ``ConfigError`` lists
+    the declared ones."""
+    group, sub = FLAT_KEYS.get(name, name.partition(".")[::2])  # type: ignore[misc]
+    cls, key = (GROUPS[group], sub) if sub and group in GROUPS else (EnvConfig, name)
+    found = {f.name: f for f in dataclasses.fields(cls) if "option" in f.metadata}
+    if key not in found:
+        valid = [*options_of(EnvConfig), *FLAT_KEYS]
+        raise ConfigError(f"no declared EnvConfig option {name!r}; valid: {', '.join(valid)}")
+    return found[key]
+
+
+def declared_option(name: str) -> Option:
+    """The :class:`~inspect_env.core.config.Option` of :func:`declared_field` ``name``."""
+    return declared_field(name).metadata["option"]

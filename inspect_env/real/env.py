@@ -34,13 +34,13 @@ from numpy.typing import NDArray
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.frames import make_T, pose_to_T, rotvec_to_matrix
 from inspect_env.core.task import TASK
+from inspect_env.envs.config import ESTIMATORS
 from inspect_env.envs.observation import ObservationConfig, build_observation, observation_space
 from inspect_env.perception.estimator import NormalEstimate
 from inspect_env.perception.fusion import NormalFusion
 from inspect_env.real.arm import ArmBackend, ArmReading
 from inspect_env.real.camera import CameraBackend, DepthFrame
 from inspect_env.real.operator_input import OperatorInput, ProgrammaticOperator
-from inspect_env.real.options import ESTIMATORS
 from inspect_env.real.supervisor import CycleInputs, Decision, Supervisor, twist_cam_to_base
 
 

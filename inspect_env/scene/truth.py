@@ -4,7 +4,9 @@ twin. Never part of an observation (a real robot does not have it).
 The true camera is the MuJoCo ``camera`` site (with the episode's mount error), not the
 servo's nominal TCP. Its optical axis (``+z`` of the ``cam`` frame) is cast against geom
 group 0 (table and surface, never the arm); a hit on the inspected surface gives the distance
-along the axis and the analytic outward normal there (``scene.surfaces.normal_local``).
+along the axis and the outward normal there as that ray sees it (``scene.surfaces.normal_seen``:
+the analytic normal of the primitive kinds; on a mesh part, the interpolated normal of the
+triangle the ray hits, ``scene.part_surface``).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from numpy.typing import NDArray
 from inspect_env.core.frames import angle_between_deg, quat_to_matrix
 from inspect_env.robot.model import site_T_world
 from inspect_env.scene.builder import SceneIndex
-from inspect_env.scene.surfaces import Surface, normal_local
+from inspect_env.scene.surfaces import Surface, normal_seen
 
 F = NDArray[np.float64]
 SCENE_GROUPS = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)  # table and surface: geom group 0
@@ -82,4 +84,4 @@ def axis_truth(
         return AxisTruth(R_wc, math.nan, None)
     R_ws = quat_to_matrix(data.mocap_quat[scene.mocap_id])
     p_local = R_ws.T @ (p_wc + dist * z - data.mocap_pos[scene.mocap_id])
-    return AxisTruth(R_wc, float(dist), R_ws @ normal_local(surface, p_local))
+    return AxisTruth(R_wc, float(dist), R_ws @ normal_seen(surface, p_local, R_ws.T @ z))

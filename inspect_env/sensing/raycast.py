@@ -16,6 +16,8 @@ scene with a geom it has no closed form for (a mesh part).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import mujoco
 import numpy as np
 from numpy.typing import NDArray
@@ -80,6 +82,22 @@ class PixelRaycaster:
         self._group = np.zeros(6, dtype=np.uint8)
         self._group[0] = 1
         self._max_range = max_range_m
+        # A mesh cast here instead of by MuJoCo (a part: exact and several times faster through
+        # open3d's BVH): ``mesh_caster(data, origin, dirs) -> distances (inf: miss)`` [world],
+        # with ``exclude_body`` (its body) left out of MuJoCo's cast. None: MuJoCo casts all.
+        self.mesh_caster: Callable[[mujoco.MjData, NDArray, NDArray], NDArray] | None = None
+        self.exclude_body = -1
+
+    def depth_from_distances(self, dist_m: NDArray) -> NDArray[np.float32]:
+        """The ROI depth crop (h, w) [m, planar z] of distances along ``rays_cam`` (0: none)."""
+        d = np.asarray(dist_m, dtype=float)
+        z = np.where(np.isfinite(d) & (d >= 0), d / self._norm, 0.0)
+        return z.reshape(self._shape).astype(np.float32)
+
+    @property
+    def rays_cam(self) -> NDArray:
+        """The ROI's unit rays (N, 3) [cam frame], in the crop's row-major order."""
+        return self._rays_cam
 
     def set_height_field(self, field: HeightField | None) -> None:
         """The episode's height function, if its surface is a height field (read by the
@@ -103,14 +121,20 @@ class PixelRaycaster:
             vec,
             self._group,
             1,
-            -1,
+            self.exclude_body,
             self._gid,
             self._dist,
             None,
             self._n,
             self._max_range,
         )
-        z = np.where(self._dist >= 0, self._dist / self._norm, 0.0)
+        dist = self._dist
+        if self.mesh_caster is not None:
+            mesh = self.mesh_caster(data, data.site_xpos[site_camera], vec.reshape(-1, 3))
+            dist = np.where(dist >= 0, dist, np.inf)
+            dist = np.minimum(dist, mesh)
+            dist = np.where(dist <= self._max_range, dist, -1.0)
+        z = np.where(dist >= 0, dist / self._norm, 0.0)
         return z.reshape(self._shape).astype(np.float32)
 
 

@@ -1,0 +1,90 @@
+"""``--part FILE`` (repeatable), ``--part-units``, ``--part-scale``: the commands that run
+episodes put the user's part into their env options here, one way for all of them.
+
+A part given replaces the surface of every scenario run; without one, the ``part`` scenarios
+run on the parts shipped in ``models/parts/`` (``models/generate_parts.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from collections.abc import Sequence
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from inspect_env.core.errors import ConfigError
+from inspect_env.scene.part import PART_UNITS, load_part, shipped_parts
+from inspect_env.scene.scenarios import Scenario
+
+
+def add_part_arguments(p: argparse.ArgumentParser) -> None:
+    """The three part flags (env options ``part``, ``part_units``, ``part_scale``)."""
+    p.add_argument(
+        "--part",
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="inspect your own part: a mesh file (STL binary or ASCII, OBJ, PLY); give it more "
+        "than once to draw one per episode. The part and part-scan scenarios run on it (without "
+        "it: on the shipped parts, models/parts/); it replaces the surface of any other "
+        "scenario run",
+    )
+    p.add_argument(
+        "--part-units",
+        choices=tuple(PART_UNITS),
+        default="m",
+        help="units of the part files' coordinates (default m; CAD exports are often mm)",
+    )
+    p.add_argument(
+        "--part-scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="scale the part by S on top of its units (default 1)",
+    )
+
+
+def part_overrides(
+    args: argparse.Namespace, scenario: Scenario | None = None
+) -> tuple[tuple[str, Any], ...]:
+    """The env options the flags set, as ``(name, value)`` pairs (hashable: ``EpisodeJob.env``):
+    ``--part`` for any scenario; without it, a part scenario runs on the shipped parts (in
+    metres, times ``--part-scale``); otherwise none."""
+    given = bool(getattr(args, "part", None))
+    if given:
+        files = tuple(str(Path(f).expanduser().resolve()) for f in dict.fromkeys(args.part))
+    elif scenario is not None and scenario.needs_part:
+        files = shipped_parts()
+        if not files:
+            raise ConfigError(
+                f"scenario {scenario.name} needs a part: add --part FILE (an STL, OBJ or PLY)"
+            )
+    else:
+        return ()
+    units = args.part_units if given else "m"
+    return (("part", files), ("part_scale", float(args.part_scale)), ("part_units", units))
+
+
+def check_parts(args: argparse.Namespace, scenarios: Sequence[Scenario]) -> None:
+    """Refuse, before anything runs, a part file that does not load (``PartError`` names the
+    problem), or a part scenario with no part to run on."""
+    checked: set[tuple[str, str, float]] = set()
+    for sc in [*scenarios, None]:
+        overrides = dict(part_overrides(args, sc))
+        for path in overrides.get("part", ()):
+            key = (path, overrides["part_units"], overrides["part_scale"])
+            if key not in checked:
+                load_part(*key)
+                checked.add(key)
+
+
+def with_parts(scenarios: Sequence[Scenario], args: argparse.Namespace) -> list[Scenario]:
+    """``scenarios`` with the part flags (or the shipped parts) merged into their options."""
+    out = []
+    for sc in scenarios:
+        extra = dict(part_overrides(args, sc))
+        options = MappingProxyType({**sc.env_options, **extra})
+        out.append(dataclasses.replace(sc, env_options=options) if extra else sc)
+    return out
