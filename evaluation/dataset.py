@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.envs.registration import EnvSpec
 
+from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.core.extras import require
 from inspect_env.envs.registration import LITE_ENV_ID
@@ -220,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="inspect-env dataset",
+        formatter_class=HelpFormatter,
         description="Run a policy over a scenario's seeds and write every step as a Minari "
         "dataset (minari.load_dataset(ID) reads it; inspect-env train-bc ID clones a policy "
         "from it).",

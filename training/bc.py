@@ -30,10 +30,11 @@ from typing import Any
 
 import numpy as np
 
+from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.constants import ACTION_ANGULAR_SCALE_RADPS, ACTION_LINEAR_SCALE_MPS
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.core.extras import require
-from inspect_env.training.policy_io import PolicyIOConfig, _to_camera_matrix, policy_observation
+from inspect_env.training.policy_io import PolicyIOConfig, policy_observation, to_camera_matrix
 
 BC_IO = PolicyIOConfig(mode="direct", dofs="twist", twist_point="pivot")
 
@@ -41,7 +42,7 @@ BC_IO = PolicyIOConfig(mode="direct", dofs="twist", twist_point="pivot")
 def label_of(env_action: np.ndarray, io: PolicyIOConfig = BC_IO) -> np.ndarray:
     """The direct policy action (6,) in [-1, 1] whose ``direct_action`` is ``env_action``
     (exact where no clip or speed scaling acts)."""
-    twist_p = np.linalg.solve(_to_camera_matrix(io), np.asarray(env_action, float).reshape(6))
+    twist_p = np.linalg.solve(to_camera_matrix(io), np.asarray(env_action, float).reshape(6))
     a = np.concatenate(
         [
             twist_p[:3] * (ACTION_LINEAR_SCALE_MPS / io.v_max_mps),
@@ -125,6 +126,7 @@ def _model(env: Any, log_std: float, seed: int) -> Any:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="inspect-env train-bc",
+        formatter_class=HelpFormatter,
         description="Clone a policy from a Minari dataset (inspect-env dataset writes one) into "
         "a stable-baselines3 PPO zip that inspect-env eval --policy loads.",
     )

@@ -145,7 +145,7 @@ class PolicyIOConfig:
         """The residual wrapper's config (None in mode ``direct``)."""
         if self.mode != "residual":
             return None
-        bound = float(np.abs(_to_camera_matrix(self)).sum(axis=1).max())
+        bound = float(np.abs(to_camera_matrix(self)).sum(axis=1).max())
         cfg = ResidualConfig.from_dict(
             {"v_max_mps": self.v_max_mps, "w_max_radps": self.w_max_radps, "bound": bound,
              **self.residual}
@@ -221,7 +221,7 @@ def policy_observation(
     return np.clip(flat, -OBS_CLIP, OBS_CLIP).astype(np.float32)
 
 
-def _to_camera_matrix(cfg: PolicyIOConfig) -> NDArray:
+def to_camera_matrix(cfg: PolicyIOConfig) -> NDArray:
     """(6, 6) map of a twist about P to the twist about the camera origin, in the env's action
     units: ``v_B = v_P + w x r_PB`` (identity for ``twist_point == "camera"``)."""
     M = np.eye(6)
@@ -246,7 +246,7 @@ def _checked(action: NDArray, cfg: PolicyIOConfig) -> NDArray:
 def residual_action(action: NDArray, cfg: PolicyIOConfig) -> NDArray:
     """The ``ResidualWrapper`` residual (camera origin, env units) of a residual policy's
     ``action`` in [-1, 1]^6 (module docstring)."""
-    return _to_camera_matrix(cfg) @ _checked(action, cfg)
+    return to_camera_matrix(cfg) @ _checked(action, cfg)
 
 
 def direct_action(action: NDArray, cfg: PolicyIOConfig) -> NDArray[np.float32]:
@@ -258,7 +258,7 @@ def direct_action(action: NDArray, cfg: PolicyIOConfig) -> NDArray[np.float32]:
             a[3:] * (cfg.w_max_radps / ACTION_ANGULAR_SCALE_RADPS),
         ]
     )
-    env_a = _to_camera_matrix(cfg) @ twist_p
+    env_a = to_camera_matrix(cfg) @ twist_p
     v_norm = float(np.linalg.norm(env_a[:3])) * ACTION_LINEAR_SCALE_MPS
     if v_norm > cfg.v_max_mps:  # scale the whole twist: the screw axis is kept
         env_a *= (1.0 - 1e-6) * cfg.v_max_mps / v_norm
