@@ -60,6 +60,22 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
+def test_a_sac_residual_with_gsde_starts_at_a_zero_residual(tmp_path):
+    """SAC's mean layer is (Linear, Hardtanh) with gSDE; zeroing it used to raise."""
+    from stable_baselines3 import SAC
+
+    argv = ["--config", "sac_residual.yml", "--seed", "3", "--timesteps", "64", "--n-envs", "2",
+            "--eval-every", "64", "--eval-episodes", "1", "--eval-s", "0.3",
+            "--out", str(tmp_path), "--name", "tiny",
+            "--hyperparams", *TINY["sac"], "use_sde:True"]  # fmt: skip
+    assert train.main(argv) == 0
+    model = SAC.load(tmp_path / "seed3" / "tiny.zip", device="cpu")
+    assert model.use_sde
+    obs = np.stack([model.observation_space.sample() for _ in range(8)])  # PolicyIO: one Box
+    action, _ = model.predict(obs, deterministic=True)
+    np.testing.assert_array_equal(action, 0.0)
+
+
 def test_each_file_trains_and_writes_model_config_eval_and_curves(runs):
     for stem, folder in runs.items():
         seed = folder / "seed3"

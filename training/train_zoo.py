@@ -288,6 +288,8 @@ def build_model(args: argparse.Namespace, hp: dict[str, Any], venv: Any, seed: i
                 **zoo.model_kwargs(hp))  # fmt: skip
     if io_config(hp).mode == "residual":
         layer = model.actor.mu if args.algo == "sac" else model.policy.action_net
+        if isinstance(layer, torch.nn.Sequential):  # SAC with gSDE: Linear, then Hardtanh
+            layer = next(m for m in layer if isinstance(m, torch.nn.Linear))
         with torch.no_grad():
             layer.weight.zero_()
             layer.bias.zero_()
