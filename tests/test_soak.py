@@ -16,7 +16,6 @@ once in 5141 cycles (session 4's CI run), a stall the bridge names correctly
 from __future__ import annotations
 
 import functools
-import io
 import json
 import os
 import threading
@@ -66,7 +65,8 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         while not done.wait(1.0):
             rss.append((time.monotonic() - t0, _rss_mb()))
 
-    log = io.StringIO()
+    log_path = tmp_path / "bridge.jsonl"  # a file, as the CLI writes it: a StringIO of
+    # 50k log lines grew the process by 56 MB over 30 minutes (the first 1800 s run)
     with TwinProcess(host=host, backend_factory=factory, controller_config=controller):
         arm = RtdeArm(host, RtdeArmConfig(watchdog_hz=WATCHDOG_HZ)).connect()
         camera = TwinCamera(scene, lambda: arm.read().q).start()
@@ -74,19 +74,21 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         env = RealInspectEnv(arm, camera, operator)
         recorder = BridgeRecorder(tmp_path / "rec", env, {"accel": 1.0})
         threading.Thread(target=sample_memory, daemon=True).start()
-        result = Bridge(env, AdmittancePolicy(), log, SOAK_S, recorder).run()
+        with log_path.open("w") as log:
+            result = Bridge(env, AdmittancePolicy(), log, SOAK_S, recorder).run()
         done.set()
-    records = [json.loads(x) for x in log.getvalue().splitlines()]
+    records = [json.loads(x) for x in log_path.read_text().splitlines()]
     cycles = [r for r in records if "cycle" in r]
     period = np.diff([r["mono_s"] for r in cycles])
     settled = [m for t, m in rss if t >= 30.0] or [m for _, m in rss]
     growth = max(settled) - settled[0]
     rec = read_recording(tmp_path / "rec")
     stops = [r for r in cycles if r["safety"]["state"] in ("stop", "fatal")]
+    stalls = sum(r.get("event") == "stall" for r in records)
     print(
         f"soak {SOAK_S:.0f} s: {len(cycles)} cycles, period median {np.median(period) * 1e3:.1f} "
         f"ms p99 {np.percentile(period, 99) * 1e3:.1f} ms max {period.max() * 1e3:.1f} ms, "
-        f"watchdog {1 / WATCHDOG_HZ:.2f} s, stalls {sum(r.get('event') == 'stall' for r in records)}, "
+        f"watchdog {1 / WATCHDOG_HZ:.2f} s, stalls {stalls}, "
         f"gaps over 75 ms {int(np.sum(period > 0.075))}, RSS {settled[0]:.1f} -> "
         f"{max(settled):.1f} MB (+{growth:.1f}), recording {len(rec)} cycles "
         f"{rec.end['bytes'] / 1e6:.1f} MB, write p99 {rec.end['write_ms_p99']} ms, "
