@@ -10,6 +10,7 @@ does, its loop in a watched child process.
 from __future__ import annotations
 
 import functools
+import gc
 import io
 import json
 import multiprocessing as mp
@@ -354,6 +355,21 @@ class _StallingOperator(ProgrammaticOperator):
         if self.k == self.at:
             time.sleep(self.stall_s)
         return super().command(now_s)
+
+
+def test_the_loop_runs_on_a_frozen_heap_and_thaws_it_after() -> None:
+    """A full collection of the set-up's objects (about 100k: 85-94 ms here) would take most of
+    the controller's 0.1 s watchdog mid-loop; the loop runs with them frozen
+    (``core/realtime.py``) and the heap is thawed when the run ends."""
+    frozen: list[int] = []
+
+    def look(k: int) -> None:
+        frozen.append(gc.get_freeze_count())
+
+    run = _run(40, Scripted(look), 1.0)
+    assert run.result.exit_code == EXIT_OK, run.result.message
+    assert len(frozen) > 10 and min(frozen) > 10_000  # the imports, the model, the policy
+    assert gc.get_freeze_count() == 0
 
 
 def test_a_stall_of_the_bridge_itself_is_named_with_its_length_not_blamed_on_the_pendant() -> None:

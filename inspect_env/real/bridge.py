@@ -40,6 +40,7 @@ from typing import IO, Any
 import numpy as np
 
 from inspect_env.core.errors import BridgeError
+from inspect_env.core.realtime import frozen_heap
 from inspect_env.real.camera import FrameTimeout
 from inspect_env.real.env import RealInspectEnv
 from inspect_env.real.outcome import (  # noqa: F401  (re-exported: the bridge's exit codes)
@@ -198,7 +199,8 @@ class Bridge:
             }
         )
         try:
-            result = self._loop()
+            with frozen_heap():  # no full collection of the set-up's objects mid-loop
+                result = self._loop()
         except KeyboardInterrupt:
             self._stop("Ctrl-C")
             result = self._result(EXIT_INTERRUPT, "interrupted (Ctrl-C): arm stopped")

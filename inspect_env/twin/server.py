@@ -66,6 +66,7 @@ from typing import Any
 
 from inspect_env.core.config import require
 from inspect_env.core.errors import BridgeError
+from inspect_env.core.realtime import frozen_heap
 from inspect_env.twin import rtde_protocol as rp
 from inspect_env.twin.backend import TwinBackend
 from inspect_env.twin.controller import ControllerConfig, TwinController
@@ -269,6 +270,11 @@ class TwinServer:
 
     # --- the loop ----------------------------------------------------------------------------
     def _run(self) -> None:
+        with frozen_heap():  # the controller's clock must not wait for a full collection
+            self._clock()
+        self._shutdown(self._stop_mode or "close")
+
+    def _clock(self) -> None:
         period = self.controller.config.period_s
         next_tick = time.monotonic()
         try:
@@ -289,7 +295,6 @@ class TwinServer:
         except Exception as exc:  # a backend bug: the controller "crashes"
             log.exception("twin: clock thread failed")
             self.error, self._stop_mode = exc, "reset"
-        self._shutdown(self._stop_mode or "close")
 
     def _shutdown(self, mode: str) -> None:
         self.events.append(f"{self.controller.time_s:.3f} shutdown {mode}")
