@@ -86,6 +86,13 @@ def observation_space(config: ObservationConfig) -> spaces.Dict:
     return spaces.Dict(entries)
 
 
+def flat_layout() -> tuple[dict[str, slice], NDArray[np.float64], NDArray[np.float64]]:
+    """The vector entries as :func:`build_observation` lays them out before splitting them:
+    each key's slice of the flat row, and the float64 bounds it clips the row into (for a
+    caller that builds many observations as one ``(N, D)`` array)."""
+    return dict(_SLICES), _LO.copy(), _HI.copy()
+
+
 def encode_depth(depth_m: NDArray, config: ObservationConfig) -> NDArray[np.uint8]:
     """Decimate a metric depth frame to ``config.depth_shape`` and encode it as uint8."""
     h, w = config.depth_shape

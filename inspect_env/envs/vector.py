@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from inspect_env.core.errors import ActionError
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.registration import EPISODE_S
+from inspect_env.envs.vector_batch import SurrogateFinish, supports
 from inspect_env.robot.sim import ArmBatch
 
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)
@@ -106,9 +107,12 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         num_envs: int,
         max_episode_steps: int | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        batched_finish: bool = True,
         **env_kwargs: Any,
     ) -> None:
         mode = check_batch_args(num_envs, autoreset_mode, env_kwargs)
+        if not isinstance(batched_finish, bool):
+            raise ValueError(f"batched_finish must be a bool, got {batched_finish!r}")
         env_kwargs.pop("render_mode", None)
         episode_s = env_kwargs.pop("episode_s", EPISODE_S)
         self.envs = [InspectSurfaceEnv(**env_kwargs) for _ in range(num_envs)]
@@ -130,6 +134,16 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         }
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        # The rest of the step over all envs at once where the config allows (vector_batch).
+        self._finish = (
+            SurrogateFinish(self.envs) if batched_finish and supports(self.envs) else None
+        )
+
+    @property
+    def batched_finish(self) -> bool:
+        """True if perception, truth, observation, info and reward run over the batch at once
+        (:mod:`inspect_env.envs.vector_batch`), else through each env's ``finish_step``."""
+        return self._finish is not None
 
     @property
     def native_physics(self) -> bool:
@@ -170,18 +184,25 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
-        infos: list[dict[str, Any]] = []
-        for i, env in enumerate(self.envs):
-            if stepping[i]:
-                obs, rewards[i], terminated[i], _, info = env.finish_step(a[i])
-                self._elapsed[i] += 1
-                limit = self.max_episode_steps
-                truncated[i] = limit is not None and self._elapsed[i] >= limit
-            else:
-                obs, info = env.reset()
-                self._elapsed[i] = 0
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        rows = np.flatnonzero(stepping).tolist()
+        if self._finish is not None and rows:
+            flat, rewards[rows], terminated[rows], finished = self._finish.finish(rows, a)
+            for key, part in self._finish.slices.items():
+                self._obs[key][rows] = flat[:, part]
+            for i, info in zip(rows, finished, strict=True):
+                infos[i] = info
+        else:
+            for i in rows:
+                obs, rewards[i], terminated[i], _, infos[i] = self.envs[i].finish_step(a[i])
+                self._put_obs(i, obs)
+        self._elapsed[rows] += 1
+        limit = self.max_episode_steps
+        truncated[rows] = limit is not None and self._elapsed[rows] >= limit
+        for i in np.flatnonzero(~stepping).tolist():
+            obs, infos[i] = self.envs[i].reset()
+            self._elapsed[i] = 0
             self._put_obs(i, obs)
-            infos.append(info)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = terminated | truncated
         return rewards, terminated, truncated, infos

@@ -27,6 +27,16 @@ def pca_plane(points: F) -> tuple[F, F, F]:
     return vecs[:, 0], c, evals
 
 
+def pca_planes(points: F) -> tuple[F, F, F]:
+    """:func:`pca_plane` of each of ``M`` point sets of one size ``(M, P, 3)``: normals
+    ``(M, 3)``, centroids ``(M, 3)``, eigenvalues ``(M, 3)``, the same values bit for bit (the
+    same mean, the same BLAS product per set, one batched ``eigh``)."""
+    c = points.mean(axis=1)
+    q = points - c[:, None, :]
+    evals, vecs = np.linalg.eigh(np.matmul(q.transpose(0, 2, 1), q) / points.shape[1])
+    return vecs[:, :, 0], c, evals
+
+
 def tangent_frame(n: F) -> tuple[F, F]:
     """Two unit vectors that complete unit ``n`` to a right-handed frame ``(t1, t2, n)``."""
     ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])

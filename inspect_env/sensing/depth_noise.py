@@ -368,3 +368,104 @@ def correlated_weights(
         return W
 
     return dense(grid.y, grid.shape[0]), dense(grid.x, grid.shape[1])
+
+
+def apply_depth_noise_batch(
+    depth_m: NDArray[np.floating],
+    intrinsics: Intrinsics,
+    configs: list[DepthNoiseConfig],
+    rngs: list[np.random.Generator],
+    episode_states: list[DepthEpisodeError | None],
+) -> NDArray[np.floating]:
+    """:func:`apply_depth_noise` over a batch ``(N, H, W)`` of frames of one camera, frame i
+    with its own ``configs[i]``, ``rngs[i]`` and ``episode_states[i]``: the same values, bit for
+    bit, as N calls (each generator draws what its own call would, in the same order; the
+    arithmetic is the same elementwise float32 / float64 operations). The draws are per frame
+    (a loop over N); the error arithmetic, the range cut and the quantisation run once over the
+    batch, and the flying pixels and holes (per-frame index draws) per frame where switched on.
+    """
+    if not isinstance(depth_m, np.ndarray) or depth_m.ndim != 3:
+        raise PerceptionError("depth_m must be a 3-D numpy array (N, H, W) [m]")
+    n = depth_m.shape[0]
+    if not (len(configs) == len(rngs) == len(episode_states) == n):
+        raise PerceptionError(f"need one config, generator and episode error per frame ({n})")
+    for frame in depth_m[:1]:
+        _check_frame(frame, intrinsics)
+    dtype = np.float32 if depth_m.dtype == np.float32 else np.float64
+    z = np.array(depth_m, dtype=dtype)
+    valid = np.isfinite(z) & (z > 0)
+    z[~valid] = 0.0
+    H, W = intrinsics.shape
+    k = np.zeros((n, H, W), dtype=np.float32)  # adding a term that is off adds an exact 0
+    corr_nodes: list[NDArray[np.float32] | None] = [None] * n
+    axial_s, corr_s = np.zeros((n, 1, 1), np.float32), np.zeros((n, 1, 1), np.float32)
+    tabs = [_tables(intrinsics, c.correlated_length_px, c.low_texture_length_px) for c in configs]
+    for i, (c, rng) in enumerate(zip(configs, rngs, strict=True)):
+        if c.flying_on and c.flying_scale > 0:
+            _flying_pixels(z[i], valid[i], min(1.0, c.flying_probability * c.flying_scale), c, rng)
+        px_to_k = 1.0 / (intrinsics.fx * _to_848(intrinsics) * c.baseline_m)
+        if c.axial_on and c.axial_scale > 0:
+            bank = _normal_bank()
+            start = int(rng.integers(0, bank.size - H * W))
+            k[i] = bank[start : start + H * W].reshape(H, W)
+            axial_s[i] = c.subpixel_px * c.axial_scale * px_to_k
+        if c.correlated_on and c.correlated_scale > 0:
+            corr_nodes[i] = rng.standard_normal(tabs[i].corr.shape, dtype=np.float32)
+            corr_s[i] = c.correlated_sigma_px * c.correlated_scale * px_to_k
+    k *= axial_s
+    k += _fields_batch(tabs, corr_nodes, corr_s, (H, W))
+    for i, (c, episode) in enumerate(zip(configs, episode_states, strict=True)):
+        if episode is not None and c.systematic_on and episode != DepthEpisodeError():
+            k[i] += _systematic_k(episode, intrinsics, c.baseline_m)
+    den = z * k
+    den += 1.0
+    np.maximum(den, 0.1, out=den)
+    z /= den
+    z[~valid] = 0.0
+    lo = np.array([t.min_z_m * c.range_scale for t, c in zip(tabs, configs, strict=True)])
+    far = np.array([c.far_z_m if c.range_on else np.inf for c in configs])
+    lo[[not c.range_on for c in configs]] = -np.inf
+    z[(z < lo[:, None, None].astype(dtype)) | (z > far[:, None, None].astype(dtype))] = 0.0
+    for i, (c, rng) in enumerate(zip(configs, rngs, strict=True)):
+        if c.holes_on and c.holes_scale > 0:
+            _holes(z[i], tabs[i], c, rng)
+    for i, c in enumerate(configs):
+        if c.quantise_on and c.quantise_scale > 0:
+            unit = c.depth_unit_m * c.quantise_scale
+            np.rint(z[i] * (1.0 / unit), out=z[i])
+            z[i] *= unit
+    return z
+
+
+def _fields_batch(
+    tabs: list[_Tables],
+    nodes: list[NDArray[np.float32] | None],
+    scale: NDArray[np.float32],
+    shape: tuple[int, int],
+) -> NDArray[np.float32]:
+    """The correlated term of each frame (``_Grid.field`` of its drawn nodes, times its
+    scale; 0 where none was drawn), upsampled in one pass where the frames share a grid."""
+    n = len(nodes)
+    out = np.zeros((n, *shape), dtype=np.float32)
+    drawn = [i for i in range(n) if nodes[i] is not None]
+    if not drawn:
+        return out
+    grid = tabs[drawn[0]].corr
+    if all(tabs[i].corr is grid for i in drawn):
+        x, y = grid.x, grid.y
+        stack = np.stack([nodes[i] for i in drawn])
+        rows = stack[:, :, x.j] * x.w0 + stack[:, :, x.j + 1] * x.w1
+        field = rows[:, y.j]
+        field *= y.w0[:, None]
+        field += rows[:, y.j + 1] * y.w1[:, None]
+        field *= scale[drawn]
+        out[drawn] = field
+        return out
+    for i in drawn:  # frames with different correlation lengths: one grid each
+        g = tabs[i].corr
+        rows = nodes[i][:, g.x.j] * g.x.w0 + nodes[i][:, g.x.j + 1] * g.x.w1
+        field = rows[g.y.j]
+        field *= g.y.w0[:, None]
+        field += rows[g.y.j + 1] * g.y.w1[:, None]
+        out[i] = field * scale[i]
+    return out

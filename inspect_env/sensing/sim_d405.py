@@ -113,6 +113,16 @@ class SimD405:
         self._rng: np.random.Generator | None = None
 
     @property
+    def surrogate(self) -> SurrogatePerception | None:
+        """The ``surrogate`` source's perception (None for the other sources)."""
+        return self._surrogate
+
+    @property
+    def rng(self) -> np.random.Generator | None:
+        """The generator the frames draw from (the env's, given at :meth:`reset`)."""
+        return self._rng
+
+    @property
     def depth_intrinsics(self) -> Intrinsics:
         """Intrinsics of the depth a capture delivers (the ROI's for ``raycast``)."""
         return self._raycaster.intrinsics if self._raycaster is not None else self.intrinsics

@@ -40,8 +40,13 @@ from numpy.typing import NDArray
 from inspect_env.core.config import require
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import NormalEstimate, PerceptionConfig, default_roi
-from inspect_env.perception.surface_fit import pca_plane
-from inspect_env.sensing.depth_noise import DepthEpisodeError, DepthNoiseConfig, apply_depth_noise
+from inspect_env.perception.surface_fit import pca_plane, pca_planes
+from inspect_env.sensing.depth_noise import (
+    DepthEpisodeError,
+    DepthNoiseConfig,
+    apply_depth_noise,
+    apply_depth_noise_batch,
+)
 
 F = NDArray[np.float64]
 
@@ -100,6 +105,13 @@ class SurrogatePerception:
         cam frame] with true unit normal ``normal_cam``; ``None``: the axis misses it."""
         if hit_cam is None or normal_cam is None:
             return NormalEstimate.invalid("the optical axis does not meet the surface")
+        depth = self.plane_depth(hit_cam, normal_cam)
+        noisy = apply_depth_noise(depth, self.intrinsics, self._noise(noise), rng, episode_error)
+        return self.plane_estimate(noisy)
+
+    def plane_depth(self, hit_cam: F, normal_cam: F) -> F:
+        """Step 2: the noise-free ``grid x grid`` depth [m] of the tangent plane at ``hit_cam``
+        with normal ``normal_cam`` (0 where a ray does not meet its front face)."""
         n = np.asarray(normal_cam, dtype=float)
         p = np.asarray(hit_cam, dtype=float)
         if float(n @ p) > 0:  # the analytic normal may point away from the camera
@@ -108,21 +120,100 @@ class SurrogatePerception:
         front = den < -1e-9  # rays that meet the plane's front face
         depth = np.zeros(self._rays.shape[0])
         depth[front] = float(n @ p) / den[front]
-        depth = depth.reshape(self._grid, self._grid)
-        noisy = apply_depth_noise(depth, self.intrinsics, self._noise(noise), rng, episode_error)
+        return depth.reshape(self._grid, self._grid)
+
+    def plane_estimate(self, noisy: F) -> NormalEstimate:
+        """Step 4: the estimate from the noisy grid depth (0 = no data)."""
         ok = noisy.ravel() > 0
         count = int(np.count_nonzero(ok))
-        if count < (self._grid * self._grid) // 2:
+        if count < self.min_points:
             return NormalEstimate.invalid(
                 f"too few points in range ({count} of {self._grid**2} grid pixels)", count
             )
         pts = self._rays[ok] * noisy.ravel()[ok][:, None]
         normal, centroid, evals = pca_plane(pts)
+        return self.fitted(normal, centroid, float(evals[0]), count)
+
+    def fitted(self, normal: F, centroid: F, smallest_eval: float, count: int) -> NormalEstimate:
+        """The estimate of a PCA plane (``pca_plane``'s normal, centroid and smallest
+        eigenvalue) of ``count`` grid points."""
         if float(normal @ centroid) > 0:
             normal = -normal
         if abs(normal[2]) < 1e-6:
             return NormalEstimate.invalid("the fitted plane contains the optical axis", count)
         pivot = np.array([0.0, 0.0, float(normal @ centroid) / normal[2]])
-        rms = float(np.sqrt(max(evals[0], 0.0))) * self.block
+        rms = float(np.sqrt(max(smallest_eval, 0.0))) * self.block
         n_points = round(self._roi_pixels * count / self._grid**2)
         return NormalEstimate(normal, pivot, 1.0, rms, n_points, True, "", "axis")
+
+    def estimate_batch(
+        self,
+        distance_m: F,
+        normal_cam: F,
+        in_view: NDArray[np.bool_],
+        noises: list[DepthNoiseConfig],
+        rngs: list[np.random.Generator],
+        episode_errors: list[DepthEpisodeError | None],
+    ) -> list[NormalEstimate]:
+        """:meth:`estimate` for N cameras at once, the same estimates bit for bit (each
+        generator draws what its own call would): axis hits at ``distance_m`` (N,) [m] along
+        the optical axis with true normals ``normal_cam`` (N, 3) [cam]; ``in_view`` (N,) False:
+        the axis misses the surface (nothing drawn). The plane images, the error model and
+        the PCA planes of the envs whose whole grid has data run as ``(N, ...)`` arrays (one
+        batched 3 x 3 ``eigh``); an env with pixels out of range is finished alone."""
+        out: list[NormalEstimate | None] = [None] * len(in_view)
+        seen = np.flatnonzero(in_view)
+        for i in np.flatnonzero(~in_view).tolist():
+            out[i] = NormalEstimate.invalid("the optical axis does not meet the surface")
+        if seen.size == 0:
+            return out  # type: ignore[return-value]
+        n = np.asarray(normal_cam, dtype=float)[seen]
+        p = np.zeros((seen.size, 3))
+        p[:, 2] = distance_m[seen]
+        n_dot_p = _dots(n, p)
+        n = np.where((n_dot_p > 0)[:, None], -n, n)  # the analytic normal may point away
+        n_dot_p = _dots(n, p)
+        den = np.matmul(self._rays, n[:, :, None])[:, :, 0]  # (N, grid^2), rays @ n each
+        front = den < -1e-9
+        depth = np.zeros(den.shape)
+        num = np.broadcast_to(n_dot_p[:, None], den.shape)
+        depth[front] = num[front] / den[front]
+        g = self._grid
+        picks = seen.tolist()
+        noisy = apply_depth_noise_batch(
+            depth.reshape(-1, g, g),
+            self.intrinsics,
+            [self._noise(noises[i]) for i in picks],
+            [rngs[i] for i in picks],
+            [episode_errors[i] for i in picks],
+        ).reshape(seen.size, g * g)
+        full = (noisy > 0).all(axis=1)
+        for j in np.flatnonzero(~full).tolist():
+            out[picks[j]] = self.plane_estimate(noisy[j].reshape(g, g))
+        rows = np.flatnonzero(full)
+        if rows.size:
+            pts = self._rays * noisy[rows][:, :, None]  # (M, grid^2, 3)
+            normals, centroids, evals = pca_planes(pts)
+            count = g * g
+            for k, j in enumerate(rows.tolist()):
+                out[picks[j]] = self.fitted(normals[k], centroids[k], float(evals[k, 0]), count)
+        return out  # type: ignore[return-value]
+
+    @property
+    def min_points(self) -> int:
+        """Grid pixels with data below which the estimate is not valid (half the grid)."""
+        return (self._grid * self._grid) // 2
+
+    @property
+    def rays(self) -> F:
+        """The grid's rays ``(grid^2, 3)`` (z = 1, rows v then columns u), read-only."""
+        return self._rays
+
+    def noise_for_grid(self, config: DepthNoiseConfig) -> DepthNoiseConfig:
+        """The error model the grid's block-mean pixels go through (step 3)."""
+        return self._noise(config)
+
+
+def _dots(a: F, b: F) -> F:
+    """Row-wise ``a[i] @ b[i]`` of two ``(N, 3)`` arrays, the same BLAS dot as one row's."""
+    return np.matmul(a[:, None, :], b[:, :, None])[:, 0, 0]
