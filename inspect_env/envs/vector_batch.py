@@ -31,6 +31,7 @@ from inspect_env.core.frames import alignment_error, matrix_to_rotvec
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.observation import flat_layout
 from inspect_env.envs.rewards import IN_BAND_DEG, MISSING_ERROR_DEG
+from inspect_env.scene.truth import axis_truths
 from inspect_env.sensing.sim_d405 import Frame
 
 F = NDArray[np.float64]
@@ -111,11 +112,17 @@ class SurrogateFinish:
         J[:, 3:] = np.matmul(R_bw_T, jac[:, 1][:, :, dof])
         twist_base = np.matmul(J, qd[:, :, None])[:, :, 0]
         # Ground truth at the optical axis (one mj_ray per env) and what is read from it.
-        truths = []
+        truths = axis_truths(
+            [env.model for env in envs],
+            [env.data for env in envs],
+            sites[:, 1],
+            [env.scene for env in envs],
+            [env.episode.surface for env in envs],
+            [env._surface_geoms for env in envs],
+        )
         for j, env in enumerate(envs):
             env._T_base_tcp, env._twist_base = T_base_tcp[j], twist_base[j]
-            env._truth_now = None
-            truths.append(env._truth())
+            env._truth_now = truths[j]
         in_view = np.array([t.n_world is not None for t in truths])
         distance = np.array([t.distance_m for t in truths])
         n_world = np.full((m, 3), np.nan)
@@ -132,7 +139,7 @@ class SurrogateFinish:
             distance,
             n_cam,
             in_view,
-            [s.noise for s in sensors],
+            [s.surrogate.noise_for_grid(s.noise) for s in sensors],  # type: ignore[union-attr]
             [s.rng for s in sensors],
             [s.episode_error for s in sensors],
         )

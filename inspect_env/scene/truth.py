@@ -85,3 +85,59 @@ def axis_truth(
     R_ws = quat_to_matrix(data.mocap_quat[scene.mocap_id])
     p_local = R_ws.T @ (p_wc + dist * z - data.mocap_pos[scene.mocap_id])
     return AxisTruth(R_wc, float(dist), R_ws @ normal_seen(surface, p_local, R_ws.T @ z))
+
+
+def axis_truths(
+    models: list[mujoco.MjModel],
+    datas: list[mujoco.MjData],
+    T_world_cam: F,
+    scenes: list[SceneIndex],
+    surfaces: list[Surface],
+    surface_geoms: list[frozenset[int]],
+) -> list[AxisTruth]:
+    """:func:`axis_truth` of N scenes at once, the same records bit for bit, from each
+    camera's ``T_world_cam`` (N, 4, 4) (``site_T_world`` of the camera site). The axis rays are
+    one ``mj_ray`` per scene (each has its own ``MjData``) and the analytic normal one call
+    per hit; the frame changes run over the batch (each the BLAS call the single one makes)."""
+    n = len(datas)
+    gid = np.zeros(1, dtype=np.int32)
+    dist = np.full(n, math.nan)
+    for i in range(n):
+        T = T_world_cam[i]
+        d = mujoco.mj_ray(models[i], datas[i], T[:3, 3], T[:3, 2], SCENE_GROUPS, 1, -1, gid)
+        if d >= 0 and int(gid[0]) in surface_geoms[i]:
+            dist[i] = d
+    hits = np.flatnonzero(~np.isnan(dist)).tolist()
+    out = [AxisTruth(T_world_cam[i, :3, :3], math.nan, None) for i in range(n)]
+    if not hits:
+        return out
+    quat = np.array([datas[i].mocap_quat[scenes[i].mocap_id] for i in hits])
+    pos = np.array([datas[i].mocap_pos[scenes[i].mocap_id] for i in hits])
+    R_ws = _quats_to_matrices(quat)
+    R_sw = R_ws.transpose(0, 2, 1)
+    T = T_world_cam[hits]
+    p_wc, z = T[:, :3, 3], T[:, :3, 2]
+    hit_world = p_wc + dist[hits, None] * z - pos
+    p_local = np.matmul(R_sw, hit_world[:, :, None])[:, :, 0]
+    d_local = np.matmul(R_sw, z[:, :, None])[:, :, 0]
+    n_local = np.array(
+        [normal_seen(surfaces[i], p_local[k], d_local[k]) for k, i in enumerate(hits)]
+    )
+    n_world = np.matmul(R_ws, n_local[:, :, None])[:, :, 0]
+    for k, i in enumerate(hits):
+        out[i] = AxisTruth(T_world_cam[i, :3, :3], float(dist[i]), n_world[k])
+    return out
+
+
+def _quats_to_matrices(q: F) -> F:
+    """``frames.quat_to_matrix`` of each row of ``q`` (N, 4) (w, x, y, z), the same arithmetic."""
+    norm = np.sqrt(np.matmul(q[:, None, :], q[:, :, None])[:, 0, 0])
+    w, x, y, z = (q / norm[:, None]).T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )

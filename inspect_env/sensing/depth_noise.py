@@ -414,9 +414,7 @@ def apply_depth_noise_batch(
             corr_s[i] = c.correlated_sigma_px * c.correlated_scale * px_to_k
     k *= axial_s
     k += _fields_batch(tabs, corr_nodes, corr_s, (H, W))
-    for i, (c, episode) in enumerate(zip(configs, episode_states, strict=True)):
-        if episode is not None and c.systematic_on and episode != DepthEpisodeError():
-            k[i] += _systematic_k(episode, intrinsics, c.baseline_m)
+    k += _systematic_k_batch(configs, episode_states, intrinsics)
     den = z * k
     den += 1.0
     np.maximum(den, 0.1, out=den)
@@ -469,3 +467,26 @@ def _fields_batch(
         field += rows[g.y.j + 1] * g.y.w1[:, None]
         out[i] = field * scale[i]
     return out
+
+
+def _systematic_k_batch(
+    configs: list[DepthNoiseConfig],
+    episodes: list[DepthEpisodeError | None],
+    intr: Intrinsics,
+) -> NDArray[np.float32]:
+    """:func:`_systematic_k` of each frame ``(N, H, W)`` (0 where the term is off), the same
+    elementwise arithmetic over the batch (no per-episode cache: a batch of envs holds more
+    episodes than that cache)."""
+    n = len(configs)
+    terms = np.zeros((n, 3))  # bias, tilt x, tilt y [848-wide px]
+    scale = np.ones(n)  # fx * s * baseline
+    s = _to_848(intr)
+    for i, (c, episode) in enumerate(zip(configs, episodes, strict=True)):
+        if episode is not None and c.systematic_on and episode != DepthEpisodeError():
+            terms[i] = (episode.bias_px, episode.tilt_x_px_per_px, episode.tilt_y_px_per_px)
+            scale[i] = intr.fx * s * c.baseline_m
+    du = (np.arange(intr.width) - intr.cx) * s
+    dv = (np.arange(intr.height) - intr.cy) * s
+    e_px = terms[:, 0, None, None] + terms[:, 1, None, None] * du[None, None, :]
+    e_px = e_px + terms[:, 2, None, None] * dv[None, :, None]
+    return (e_px / scale[:, None, None]).astype(np.float32)

@@ -158,7 +158,8 @@ class SurrogatePerception:
         """:meth:`estimate` for N cameras at once, the same estimates bit for bit (each
         generator draws what its own call would): axis hits at ``distance_m`` (N,) [m] along
         the optical axis with true normals ``normal_cam`` (N, 3) [cam]; ``in_view`` (N,) False:
-        the axis misses the surface (nothing drawn). The plane images, the error model and
+        the axis misses the surface (nothing drawn); ``noises``: each env's grid error model
+        (:meth:`noise_for_grid` of its episode's, which each env's own instance caches). The plane images, the error model and
         the PCA planes of the envs whose whole grid has data run as ``(N, ...)`` arrays (one
         batched 3 x 3 ``eigh``); an env with pixels out of range is finished alone."""
         out: list[NormalEstimate | None] = [None] * len(in_view)
@@ -183,7 +184,7 @@ class SurrogatePerception:
         noisy = apply_depth_noise_batch(
             depth.reshape(-1, g, g),
             self.intrinsics,
-            [self._noise(noises[i]) for i in picks],
+            [noises[i] for i in picks],
             [rngs[i] for i in picks],
             [episode_errors[i] for i in picks],
         ).reshape(seen.size, g * g)
