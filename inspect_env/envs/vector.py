@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from inspect_env.core.errors import ActionError
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.registration import EPISODE_S
-from inspect_env.envs.vector_batch import SurrogateFinish, supports
+from inspect_env.envs.vector_batch import FinishedInfos, SurrogateFinish, supports
 from inspect_env.robot.sim import ArmBatch
 
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)
@@ -166,6 +166,14 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         return self._copy_obs(), infos
 
     # --- step --------------------------------------------------------------------------------
+    def step(self, actions):
+        rewards, terminated, truncated, infos = self._step(actions)
+        if isinstance(infos, FinishedInfos):  # every env stepped in one batch: arrays as they are
+            batched = infos.batched()
+        else:
+            batched = batch_infos(list(enumerate(infos)), self.num_envs)
+        return self._copy_obs(), rewards, terminated, truncated, batched
+
     def step_envs(
         self, actions: Any
     ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_], list[dict[str, Any]]]:
@@ -173,6 +181,19 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         dict per env; the observations are in ``self.observations``. With ``NEXT_STEP``
         autoreset, an env whose episode ended last step is reset instead (its info is the
         reset's)."""
+        rewards, terminated, truncated, infos = self._step(actions)
+        if isinstance(infos, FinishedInfos):
+            infos = infos.per_env()
+        return rewards, terminated, truncated, infos
+
+    def _step(
+        self, actions: Any
+    ) -> tuple[
+        NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_],
+        list[dict[str, Any]] | FinishedInfos,
+    ]:  # fmt: skip
+        """:meth:`step_envs`, the infos of a step that finished every env in one batch left
+        as :class:`FinishedInfos`."""
         stepping = ~self._autoreset
         a = self._check_actions(actions)
         n_steps = np.zeros(self.num_envs, dtype=np.int32)
@@ -186,12 +207,14 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         truncated = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         rows = np.flatnonzero(stepping).tolist()
+        finished: FinishedInfos | None = None
         if self._finish is not None and rows:
             flat, rewards[rows], terminated[rows], finished = self._finish.finish(rows, a)
             for key, part in self._finish.slices.items():
                 self._obs[key][rows] = flat[:, part]
-            for i, info in zip(rows, finished, strict=True):
-                infos[i] = info
+            if len(rows) < self.num_envs:
+                for i, info in zip(rows, finished.per_env(), strict=True):
+                    infos[i] = info
         else:
             for i in rows:
                 obs, rewards[i], terminated[i], _, infos[i] = self.envs[i].finish_step(a[i])
@@ -205,6 +228,8 @@ class InspectSurfaceVectorEnv(BatchedEnv):
             self._put_obs(i, obs)
         if self.autoreset_mode == AutoresetMode.NEXT_STEP:
             self._autoreset = terminated | truncated
+        if finished is not None and len(rows) == self.num_envs:
+            return rewards, terminated, truncated, finished
         return rewards, terminated, truncated, infos
 
     def _check_actions(self, actions: Any) -> NDArray[np.float32]:

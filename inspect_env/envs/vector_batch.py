@@ -64,18 +64,22 @@ class SurrogateFinish:
         self.slices, self._lo, self._hi = flat_layout()
         nv = envs[0].model.nv
         self._jac = np.zeros((len(envs), 2, 3, nv))
-        self._weights = [
-            [(f.name, getattr(env.cfg.reward, f.name)) for f in fields(env.cfg.reward)]
-            for env in envs
-        ]
+        self._reward_names = [f.name for f in fields(envs[0].cfg.reward)]
+        self._w = np.array(
+            [[getattr(env.cfg.reward, name) for name in self._reward_names] for env in envs]
+        )
+        self._cfg = np.array([(env.cfg.standoff_m, env.cfg.v_max_mps) for env in envs])
+        self._q_lo = np.array([env._joint_margin_range[0] for env in envs])
+        self._q_hi = np.array([env._joint_margin_range[1] for env in envs])
+        self._box = np.array([env._workspace for env in envs])  # (N, 3, 2) [m, base]
 
     def finish(
         self, rows: list[int], actions: NDArray[np.float32]
-    ) -> tuple[NDArray[np.float32], F, NDArray[np.bool_], list[dict[str, Any]]]:
+    ) -> tuple[NDArray[np.float32], F, NDArray[np.bool_], FinishedInfos]:
         """``finish_step(actions[i])`` of each env ``i`` in ``rows`` (their physics has run):
         the flat observation rows ``(len(rows), D)`` float32 (the layout of
         :func:`inspect_env.envs.observation.flat_layout`), rewards, terminations and the
-        info dicts, in the order of ``rows``."""
+        infos (:class:`FinishedInfos`), in the order of ``rows``."""
         envs = [self.envs[i] for i in rows]
         m = len(rows)
         a = actions[rows]
@@ -149,58 +153,84 @@ class SurrogateFinish:
             env._prev_action = a[j].astype(float)
             delivered.append(env._frames[0].estimate)
         obs = self._observations(envs, delivered, T_base_tcp, twist_base, a)
-        # info, termination, reward.
+        # info, termination, reward (reward_terms, weighted_sum), as arrays over the batch.
         twist_cam = _rotate_twists(twist_base, T_base_tcp[:, :3, :3].transpose(0, 2, 1))
         speed = np.sqrt(_dots(twist_base[:, :3], twist_base[:, :3]))
-        angular = np.sqrt(_dots(twist_base[:, 3:], twist_base[:, 3:]))
         op = np.array([env._operator_cmd for env in envs])
         dxy = twist_cam[:, :2] - op[:, :2]
-        lateral = np.sqrt(_dots(dxy, dxy))
-        roll_diff = twist_cam[:, 5] - op[:, 5]
-        effort = _dots(a, a)
         standoff = np.where(in_view, distance, np.nan)
-        rewards = np.zeros(m)
-        terminated = np.zeros(m, dtype=bool)
-        infos = []
-        err_l, standoff_l = error_deg.tolist(), standoff.tolist()
-        speed_l, angular_l = speed.tolist(), angular.tolist()
-        lateral_l, roll_l, effort_l = lateral.tolist(), roll_diff.tolist(), effort.tolist()
+        collision = np.array([env._contact_with_surface() for env in envs])
+        terminated, reasons = self._termination(rows, envs, collision, estimates, T_base_tcp)
+        cfg = self._cfg[rows]  # standoff_m, v_max_mps
+        finite = np.isfinite(error_deg)
+        over = speed - cfg[:, 1]
+        terms = {
+            "alignment_deg": np.where(finite, error_deg, MISSING_ERROR_DEG),
+            "in_band": np.where(finite & (error_deg <= IN_BAND_DEG), 1.0, 0.0),
+            "terminated": np.where(terminated, 1.0, 0.0),
+            "action_effort": _dots(a, a).astype(float),
+            "speed_violation": np.where(over > 0.0, over, 0.0),  # max(0.0, over)
+            "standoff": np.where(np.isfinite(standoff), np.abs(standoff - cfg[:, 0]), cfg[:, 0]),
+            "operator_tracking": np.sqrt(_dots(dxy, dxy))
+            + np.abs(twist_cam[:, 5] - op[:, 5]) * cfg[:, 0],
+        }
+        weights = self._w[rows]
+        total: Any = 0
+        for k, name in enumerate(self._reward_names):
+            total = total + weights[:, k] * terms[name]
+        rewards = np.asarray(total, dtype=float)
+        info = {
+            "twist_cam": twist_cam,
+            "error_deg": error_deg,
+            "n_true_cam": n_cam,
+            "in_view": in_view,
+            "standoff_m": standoff,
+            "surface_kind": [env.episode.surface.kind for env in envs],
+            "surface_params": [dict(env.episode.surface.params) for env in envs],
+            "t_s": np.array([env.data.time for env in envs]),
+            "camera_speed_mps": speed,
+            "camera_angular_speed_radps": np.sqrt(_dots(twist_base[:, 3:], twist_base[:, 3:])),
+            "perception_valid": np.array([bool(est.valid) for est in delivered]),
+            "collision": collision,
+            "T_base_cam_true": np.array([_pose(T) for T in T_base_cam]),
+            "reward_terms": terms,
+            "termination_reason": reasons,
+        }
+        for env in envs:
+            env._operator_cmd = env.operator.command(env.cfg.ctrl_dt_s)
+        return obs, rewards, terminated, FinishedInfos(info, m)
+
+    def _termination(
+        self,
+        rows: list[int],
+        envs: list[InspectSurfaceEnv],
+        collision: NDArray[np.bool_],
+        estimates: list[Any],
+        T_base_tcp: F,
+    ) -> tuple[NDArray[np.bool_], list[str]]:
+        """``InspectSurfaceEnv._termination`` of each env (its lost-view clock included)."""
+        q = np.array([env.data.qpos[env.sim.idx.qpos_adr] for env in envs])
+        joint = ((q <= self._q_lo[rows]) | (q >= self._q_hi[rows])).any(axis=1)
+        p, box = T_base_tcp[:, :3, 3], self._box[rows]
+        outside = ((p < box[:, :, 0]) | (p > box[:, :, 1])).any(axis=1)
+        done = np.zeros(len(envs), dtype=bool)
+        reasons = []
         for j, env in enumerate(envs):
-            info = {
-                "twist_cam": twist_cam[j],
-                "error_deg": err_l[j],
-                "n_true_cam": n_cam[j],
-                "in_view": bool(in_view[j]),
-                "standoff_m": standoff_l[j],
-                "surface_kind": env.episode.surface.kind,
-                "surface_params": dict(env.episode.surface.params),
-                "t_s": env.sim.time_s,
-                "camera_speed_mps": speed_l[j],
-                "camera_angular_speed_radps": angular_l[j],
-                "perception_valid": bool(delivered[j].valid),
-                "collision": env._contact_with_surface(),
-                "T_base_cam_true": _pose(T_base_cam[j]),
-            }
-            done, reason = env._termination(info)
-            cfg = env.cfg
-            err, stand = err_l[j], standoff_l[j]
-            finite = math.isfinite(err)
-            terms = {
-                "alignment_deg": err if finite else MISSING_ERROR_DEG,
-                "in_band": 1.0 if finite and err <= IN_BAND_DEG else 0.0,
-                "terminated": 1.0 if done else 0.0,
-                "action_effort": effort_l[j],
-                "speed_violation": max(0.0, speed_l[j] - cfg.v_max_mps),
-                "standoff": abs(stand - cfg.standoff_m) if math.isfinite(stand) else cfg.standoff_m,
-                "operator_tracking": lateral_l[j] + abs(roll_l[j]) * cfg.standoff_m,
-            }
-            rewards[j] = float(sum(w * terms[name] for name, w in self._weights[rows[j]]))
-            terminated[j] = done
-            info["reward_terms"] = terms
-            env._operator_cmd = env.operator.command(cfg.ctrl_dt_s)
-            info["termination_reason"] = reason
-            infos.append(info)
-        return obs, rewards, terminated, infos
+            reason = ""
+            if collision[j]:
+                reason = "collision"
+            else:
+                cfg = env.cfg
+                env._lost_s = 0.0 if estimates[j].valid else env._lost_s + cfg.ctrl_dt_s
+                if cfg.terminate_on_lost_view and env._lost_s > cfg.lost_view_timeout_s:
+                    reason = "surface lost from view"
+                elif joint[j]:
+                    reason = "joint limit"
+                elif outside[j]:
+                    reason = "workspace exit"
+            done[j] = bool(reason)
+            reasons.append(reason)
+        return done, reasons
 
     def _observations(
         self,
@@ -261,3 +291,60 @@ def _rotate_twists(twists: F, R: F) -> F:
 def _pose(T: F) -> F:
     """``frames.T_to_pose`` of one transform."""
     return np.concatenate([T[:3, 3], matrix_to_rotvec(T[:3, :3])])
+
+
+class FinishedInfos:
+    """The infos of a batch of finished steps as arrays over the batch: one dict per env
+    (:meth:`per_env`, what ``finish_step`` returns) or batched as ``VectorEnv`` batches
+    them (:meth:`batched`, what ``batch_infos`` makes of :meth:`per_env`), built from the
+    arrays without the per-env dicts."""
+
+    _PER_ENV_LISTS = ("surface_kind", "surface_params", "termination_reason")
+
+    def __init__(self, info: dict[str, Any], n: int) -> None:
+        self.info, self.n = info, n
+
+    def per_env(self) -> list[dict[str, Any]]:
+        """One info dict per env, the types ``finish_step`` gives (Python floats and bools,
+        arrays for the vectors)."""
+        cols: dict[str, list[Any]] = {}
+        for key, value in self.info.items():
+            if key == "reward_terms":
+                continue
+            if key in self._PER_ENV_LISTS:
+                cols[key] = value
+            elif value.ndim == 1:
+                cols[key] = value.tolist()
+            else:
+                cols[key] = list(value)
+        terms = {name: v.tolist() for name, v in self.info["reward_terms"].items()}
+        out = []
+        for j in range(self.n):
+            row = {key: col[j] for key, col in cols.items()}
+            row["reward_terms"] = {name: v[j] for name, v in terms.items()}
+            row["termination_reason"] = row.pop("termination_reason")  # last, as finish_step
+            out.append(row)
+        return out
+
+    def batched(self) -> dict[str, Any]:
+        """``batch_infos(enumerate(self.per_env()), n)`` for a batch of every env."""
+        from inspect_env.envs.vector import batch_infos
+
+        ones = np.ones(self.n, dtype=np.bool_)
+        out: dict[str, Any] = {}
+        for key, value in self.info.items():
+            if key == "surface_params":
+                out[key] = batch_infos(list(enumerate(value)), self.n)
+            elif key == "reward_terms":
+                terms: dict[str, Any] = {}
+                for name, v in value.items():
+                    terms[name], terms[f"_{name}"] = v, ones.copy()
+                out[key] = terms
+            elif key in self._PER_ENV_LISTS:
+                array = np.empty(self.n, dtype=object)
+                array[:] = value
+                out[key] = array
+            else:
+                out[key] = value
+            out[f"_{key}"] = ones.copy()
+        return out
