@@ -35,7 +35,6 @@ from inspect_env.scene.truth import axis_truths
 from inspect_env.sensing.sim_d405 import Frame
 
 F = NDArray[np.float64]
-_POSE_ROWS = (0, 1)  # in the site stack: the flange (for the TCP), the true camera
 
 
 def supports(envs: list[InspectSurfaceEnv]) -> bool:
@@ -49,7 +48,18 @@ def supports(envs: list[InspectSurfaceEnv]) -> bool:
         and env._fusion is None
         and not env.part_kinds
         and env.obs_cfg == first.obs_cfg
+        and _same_layout(env.sim.idx, first.sim.idx)
         for env in envs
+    )
+
+
+def _same_layout(a: Any, b: Any) -> bool:
+    """Two ``RobotIndex`` with the same sites and joint addresses."""
+    return (
+        (a.site_flange, a.site_camera, a.site_base, a.body_tool)
+        == (b.site_flange, b.site_camera, b.site_base, b.body_tool)
+        and np.array_equal(a.dof_adr, b.dof_adr)
+        and np.array_equal(a.qpos_adr, b.qpos_adr)
     )
 
 
@@ -62,6 +72,10 @@ class SurrogateFinish:
         self.envs = envs
         self._surrogate = envs[0].sensor.surrogate
         self.slices, self._lo, self._hi = flat_layout()
+        idx = envs[0].sim.idx  # the same model layout in every env (one scene builder)
+        self._sites = np.array([idx.site_flange, idx.site_camera, idx.site_base])
+        self._dof = idx.dof_adr
+        self._qpos = idx.qpos_adr
         nv = envs[0].model.nv
         self._jac = np.zeros((len(envs), 2, 3, nv))
         self._reward_names = [f.name for f in fields(envs[0].cfg.reward)]
@@ -83,22 +97,20 @@ class SurrogateFinish:
         envs = [self.envs[i] for i in rows]
         m = len(rows)
         a = actions[rows]
-        sites = np.zeros((m, 2, 4, 4))
+        datas = [env.data for env in envs]
+        sel = self._sites
+        xmat = np.array([d.site_xmat[sel] for d in datas])  # flange, camera, base
+        sites = np.zeros((m, 2, 4, 4))  # site_T_world of the flange and the true camera
+        sites[:, :, :3, :3] = xmat[:, :2].reshape(m, 2, 3, 3)
+        sites[:, :, :3, 3] = [d.site_xpos[sel[:2]] for d in datas]
         sites[:, :, 3, 3] = 1.0
-        R_wb = np.empty((m, 3, 3))
-        T_ft = np.empty((m, 4, 4))
-        T_bw = np.empty((m, 4, 4))
-        qd = np.empty((m, 6))
-        for j, env in enumerate(envs):
-            d, idx = env.data, env.sim.idx
+        R_wb = xmat[:, 2].reshape(m, 3, 3)
+        dof = self._dof
+        qd = np.array([d.qvel[dof] for d in datas])
+        T_ft = np.array([env.sim.servo.T_flange_tcp for env in envs])
+        T_bw = np.array([env.sim.T_base_world for env in envs])
+        for env in envs:
             env._step_index += 1
-            for k, site in zip(_POSE_ROWS, (idx.site_flange, idx.site_camera), strict=True):
-                sites[j, k, :3, :3] = d.site_xmat[site].reshape(3, 3)
-                sites[j, k, :3, 3] = d.site_xpos[site]
-            R_wb[j] = d.site_xmat[idx.site_base].reshape(3, 3)
-            qd[j] = d.qvel[idx.dof_adr]
-            T_ft[j] = env.sim.servo.T_flange_tcp
-            T_bw[j] = env.sim.T_base_world
         T_world_tcp = np.matmul(sites[:, 0], T_ft)
         T_base_tcp = np.matmul(T_bw, T_world_tcp)
         T_base_cam = np.matmul(T_bw, sites[:, 1])
@@ -109,7 +121,6 @@ class SurrogateFinish:
                 env.model, env.data, jac[j, 0], jac[j, 1], T_world_tcp[j, :3, 3],
                 env.sim.idx.body_tool,
             )  # fmt: skip
-        dof = envs[0].sim.idx.dof_adr
         R_bw_T = R_wb.transpose(0, 2, 1)
         J = np.empty((m, 6, 6))
         J[:, :3] = np.matmul(R_bw_T, jac[:, 0][:, :, dof])
@@ -192,7 +203,7 @@ class SurrogateFinish:
             "camera_angular_speed_radps": np.sqrt(_dots(twist_base[:, 3:], twist_base[:, 3:])),
             "perception_valid": np.array([bool(est.valid) for est in delivered]),
             "collision": collision,
-            "T_base_cam_true": np.array([_pose(T) for T in T_base_cam]),
+            "T_base_cam_true": _poses(T_base_cam),
             "reward_terms": terms,
             "termination_reason": reasons,
         }
@@ -209,7 +220,7 @@ class SurrogateFinish:
         T_base_tcp: F,
     ) -> tuple[NDArray[np.bool_], list[str]]:
         """``InspectSurfaceEnv._termination`` of each env (its lost-view clock included)."""
-        q = np.array([env.data.qpos[env.sim.idx.qpos_adr] for env in envs])
+        q = np.array([env.data.qpos[self._qpos] for env in envs])
         joint = ((q <= self._q_lo[rows]) | (q >= self._q_hi[rows])).any(axis=1)
         p, box = T_base_tcp[:, :3, 3], self._box[rows]
         outside = ((p < box[:, :, 0]) | (p > box[:, :, 1])).any(axis=1)
@@ -244,19 +255,20 @@ class SurrogateFinish:
         m = len(envs)
         sl = self.slices
         flat = np.empty((m, self._lo.size))
-        for j, (env, est) in enumerate(zip(envs, estimates, strict=True)):
-            valid = bool(est.valid)
-            row = flat[j]
-            row[sl["normal_cam"]] = est.normal
-            row[sl["pivot_cam"]] = est.point
-            row[sl["perception_valid"]] = 1.0 if valid else 0.0
-            row[sl["perception_quality"]] = (
-                est.inlier_ratio, 1e3 * est.rms_m, est.n_points / 1000.0,
-            )  # fmt: skip
-            row[sl["error_cam"]] = alignment_error(est.normal) if valid else 0.0
-            row[sl["tcp_pose_base"]] = _pose(T_base_tcp[j])
-            row[sl["operator_cmd"]] = env._operator_cmd
+        valid = np.array([bool(est.valid) for est in estimates])
+        normal = np.array([est.normal for est in estimates])
+        flat[:, sl["normal_cam"]] = normal
+        flat[:, sl["pivot_cam"]] = [est.point for est in estimates]
+        flat[:, sl["perception_valid"]] = np.where(valid, 1.0, 0.0)[:, None]
+        flat[:, sl["perception_quality"]] = [
+            (est.inlier_ratio, 1e3 * est.rms_m, est.n_points / 1000.0) for est in estimates
+        ]
+        flat[:, sl["error_cam"]] = 0.0
+        if valid.any():
+            flat[valid, sl["error_cam"]] = _alignment_errors(normal[valid])
+        flat[:, sl["tcp_pose_base"]] = _poses(T_base_tcp)
         flat[:, sl["tcp_twist_base"]] = twist_base
+        flat[:, sl["operator_cmd"]] = [env._operator_cmd for env in envs]
         flat[:, sl["prev_action"]] = a
         flat[np.isnan(flat)] = 0.0
         return np.minimum(np.maximum(flat, self._lo), self._hi).astype(np.float32)
@@ -288,9 +300,42 @@ def _rotate_twists(twists: F, R: F) -> F:
     return out
 
 
-def _pose(T: F) -> F:
-    """``frames.T_to_pose`` of one transform."""
-    return np.concatenate([T[:3, 3], matrix_to_rotvec(T[:3, :3])])
+def _poses(T: F) -> F:
+    """``frames.T_to_pose`` of each transform ``(N, 4, 4)``: ``(N, 6)``."""
+    return np.concatenate([T[:, :3, 3], _rotvecs(T[:, :3, :3])], axis=1)
+
+
+def _rotvecs(R: F) -> F:
+    """``frames.matrix_to_rotvec`` of each matrix ``(N, 3, 3)``, the same arithmetic (the
+    elementwise parts over the batch, ``math.acos`` / ``math.sin`` per matrix as there; the
+    rare angle within 1e-4 rad of pi by the single function)."""
+    cos_t = np.minimum(np.maximum((R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0) / 2.0, -1.0), 1.0)
+    theta = np.array([math.acos(c) for c in cos_t.tolist()])
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], 1)
+    sin = np.array([math.sin(t) for t in theta.tolist()])
+    with np.errstate(divide="ignore", invalid="ignore"):  # theta = 0: replaced below
+        out = (theta / (2.0 * sin))[:, None] * w
+    small = theta < 1e-6
+    out[small] = 0.5 * w[small]
+    for i in np.flatnonzero(~small & ~(math.pi - theta > 1e-4)).tolist():
+        out[i] = matrix_to_rotvec(R[i])
+    return out
+
+
+def _alignment_errors(n_cam: F) -> F:
+    """``frames.alignment_error`` of each normal ``(N, 3)``, the same arithmetic
+    (``math.atan2`` per normal, as there)."""
+    t = -(n_cam / np.sqrt(_dots(n_cam, n_cam))[:, None])  # target = -n
+    tx, ty, tz = t[:, 0], t[:, 1], t[:, 2]
+    s = np.sqrt(ty * ty + tx * tx)
+    c = np.minimum(np.maximum(tz, -1.0), 1.0)
+    angle = np.array([math.atan2(a, b) for a, b in zip(s.tolist(), c.tolist(), strict=True)])
+    with np.errstate(divide="ignore", invalid="ignore"):  # s = 0: replaced below
+        out = np.stack([0.0 * tz - ty, tx - 0.0 * tz, 0.0 * ty - 0.0 * tx], 1) / s[:, None]
+        out *= angle[:, None]
+    for i in np.flatnonzero(s < 1e-12).tolist():  # aligned or reversed: the single's choice
+        out[i] = alignment_error(n_cam[i])
+    return out
 
 
 class FinishedInfos:

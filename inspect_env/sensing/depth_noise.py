@@ -399,7 +399,13 @@ def apply_depth_noise_batch(
     k = np.zeros((n, H, W), dtype=np.float32)  # adding a term that is off adds an exact 0
     corr_nodes: list[NDArray[np.float32] | None] = [None] * n
     axial_s, corr_s = np.zeros((n, 1, 1), np.float32), np.zeros((n, 1, 1), np.float32)
-    tabs = [_tables(intrinsics, c.correlated_length_px, c.low_texture_length_px) for c in configs]
+    by_length: dict[tuple[float, float], _Tables] = {}
+    tabs = []
+    for c in configs:
+        key = (c.correlated_length_px, c.low_texture_length_px)
+        if key not in by_length:
+            by_length[key] = _tables(intrinsics, *key)
+        tabs.append(by_length[key])
     for i, (c, rng) in enumerate(zip(configs, rngs, strict=True)):
         if c.flying_on and c.flying_scale > 0:
             _flying_pixels(z[i], valid[i], min(1.0, c.flying_probability * c.flying_scale), c, rng)
@@ -427,8 +433,7 @@ def apply_depth_noise_batch(
     for i, (c, rng) in enumerate(zip(configs, rngs, strict=True)):
         if c.holes_on and c.holes_scale > 0:
             _holes(z[i], tabs[i], c, rng)
-    for i, c in enumerate(configs):
-        if c.quantise_on and c.quantise_scale > 0:
+        if c.quantise_on and c.quantise_scale > 0:  # after the frame's holes, as there
             unit = c.depth_unit_m * c.quantise_scale
             np.rint(z[i] * (1.0 / unit), out=z[i])
             z[i] *= unit
