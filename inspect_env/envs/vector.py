@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from inspect_env.core.errors import ActionError
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.registration import EPISODE_S
-from inspect_env.envs.vector_batch import FinishedInfos, SurrogateFinish, supports
+from inspect_env.envs.vector_batch import FinishedInfos, BatchedFinish, supports
 from inspect_env.robot.sim import ArmBatch
 
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)
@@ -136,7 +136,7 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         self._autoreset = np.zeros(num_envs, dtype=bool)
         # The rest of the step over all envs at once where the config allows (vector_batch).
         self._finish = (
-            SurrogateFinish(self.envs) if batched_finish and supports(self.envs) else None
+            BatchedFinish(self.envs) if batched_finish and supports(self.envs) else None
         )
 
     @property

@@ -1,20 +1,26 @@
 """The rest of a control step (``InspectSurfaceEnv.finish_step``) for many envs at once.
 
-:class:`SurrogateFinish` does what ``finish_step`` does for each env of a batch whose
-perception is the surrogate (``perception_model="surrogate"``, image-free, no fusion, no
-part): the TCP pose and twist, the ground truth at the optical axis, the surrogate estimate,
-the observation, the info record, the termination and the reward, with the arithmetic on
-``(N, ...)`` arrays instead of one env at a time, and the same results bit for bit
-(``tests/test_vector_env.py``). How it keeps the bits: every product is the same BLAS call per
-env (``np.matmul`` over a stack calls the routine a single ``@`` calls, once per item, with the
-same strides), every other operation is elementwise, the transcendental functions are the
-ones the single env calls (numpy's where it calls numpy's, ``math``'s per env where it calls
-``math``'s), and every env's generator draws what, and in the order, its own step would.
+:class:`BatchedFinish` does what ``finish_step`` does for each env of a batch of image-free
+envs (no fused estimator, no part): the TCP pose and twist, the ground truth at the optical
+axis, the perception estimate, the observation, the info record, the termination and the
+reward, with the arithmetic on ``(N, ...)`` arrays instead of one env at a time, and the same
+results bit for bit (``tests/test_vector_env.py``). Perception: the surrogate
+(``perception_model="surrogate"``) over the batch (``SurrogatePerception.estimate_batch``:
+plane images, the depth error model and a batched 3 x 3 ``eigh``); the pipeline (the ROI ray
+cast) with the depth error model over the batch and the ray cast and the estimator per env
+(``sim_d405.estimate_raycast_batch``).
+
+How it keeps the bits: every product is the same BLAS call per env (``np.matmul`` over a
+stack calls the routine a single ``@`` calls, once per item, with the same strides), every
+other operation is elementwise, the transcendental functions are the ones the single env
+calls (numpy's where it calls numpy's, ``math``'s per element where it calls ``math``'s), and
+every env's generator draws what, and in the order, its own step would.
 
 What stays per env (a Python loop over N): the MuJoCo calls (``mj_jac``, the axis ray
-``mj_ray``), the surface's analytic normal at the hit, the generator draws, the rotation
-vectors of the poses (scalar ``math``), the operator's command, the termination checks and the
-info dicts the API hands back.
+``mj_ray``: each scene has its own ``MjData``, so no one ``mj_multiRay`` serves them all), the
+surface's analytic normal at the hit, the generator draws, the operator's command, the
+lost-view clock and the info dicts ``step_envs`` hands back (``step`` builds the batched infos
+from the arrays).
 """
 
 from __future__ import annotations
@@ -32,18 +38,19 @@ from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.observation import flat_layout
 from inspect_env.envs.rewards import IN_BAND_DEG, MISSING_ERROR_DEG
 from inspect_env.scene.truth import axis_truths
-from inspect_env.sensing.sim_d405 import Frame
+from inspect_env.sensing.sim_d405 import Frame, estimate_raycast_batch
 
 F = NDArray[np.float64]
 
 
 def supports(envs: list[InspectSurfaceEnv]) -> bool:
-    """True if :class:`SurrogateFinish` can finish these envs' steps (the surrogate source, no
-    depth image, no fused estimator, no part, one observation layout)."""
+    """True if :class:`BatchedFinish` can finish these envs' steps (one image-free depth
+    source, the surrogate or the ROI ray cast; no fused estimator, no part, one observation
+    layout)."""
     first = envs[0]
     return all(
-        env.sensor.source == "surrogate"
-        and env.sensor.surrogate is not None
+        env.sensor.source == first.sensor.source
+        and env.sensor.source in BATCHED_SOURCES
         and not env.cfg.include_depth
         and env._fusion is None
         and not env.part_kinds
@@ -63,14 +70,17 @@ def _same_layout(a: Any, b: Any) -> bool:
     )
 
 
-class SurrogateFinish:
+BATCHED_SOURCES = ("surrogate", "raycast")  # depth sources whose perception runs batched
+
+
+class BatchedFinish:
     """``finish_step`` of many surrogate envs in one pass (see the module docstring)."""
 
     def __init__(self, envs: list[InspectSurfaceEnv]) -> None:
         if not supports(envs):
-            raise ValueError("SurrogateFinish needs surrogate, image-free, unfused envs")
+            raise ValueError("BatchedFinish needs image-free, unfused envs of one depth source")
         self.envs = envs
-        self._surrogate = envs[0].sensor.surrogate
+        self._surrogate = envs[0].sensor.surrogate  # None for the ray-cast source
         self.slices, self._lo, self._hi = flat_layout()
         idx = envs[0].sim.idx  # the same model layout in every env (one scene builder)
         self._sites = np.array([idx.site_flange, idx.site_camera, idx.site_base])
@@ -150,14 +160,17 @@ class SurrogateFinish:
         error_deg[~in_view] = np.nan
         # Perception: the surrogate over the batch; each env keeps its frames as before.
         sensors = [env.sensor for env in envs]
-        estimates = self._surrogate.estimate_batch(
-            distance,
-            n_cam,
-            in_view,
-            [s.surrogate.noise_for_grid(s.noise) for s in sensors],  # type: ignore[union-attr]
-            [s.rng for s in sensors],
-            [s.episode_error for s in sensors],
-        )
+        if self._surrogate is None:  # the ROI ray cast and the full estimator
+            estimates = estimate_raycast_batch(sensors, datas)
+        else:
+            estimates = self._surrogate.estimate_batch(
+                distance,
+                n_cam,
+                in_view,
+                [s.surrogate.noise_for_grid(s.noise) for s in sensors],  # type: ignore[union-attr]
+                [s.rng for s in sensors],
+                [s.episode_error for s in sensors],
+            )
         delivered = []
         for j, env in enumerate(envs):
             env._frames.append(Frame(estimates[j], None, T_base_tcp[j], env.sim.time_s))

@@ -35,6 +35,7 @@ from inspect_env.sensing.depth_noise import (
     DepthEpisodeError,
     DepthNoiseConfig,
     apply_depth_noise,
+    apply_depth_noise_batch,
     sample_episode_error,
 )
 from inspect_env.sensing.raycast import PixelRaycaster, RoiRaycaster
@@ -206,3 +207,30 @@ class SimD405:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def estimate_raycast_batch(
+    sensors: list[SimD405], datas: list[mujoco.MjData]
+) -> list[NormalEstimate]:
+    """The estimates of :meth:`SimD405.capture` for N ``raycast`` sensors (no kept depth, no
+    policy image) at their ``datas``' states, the same bit for bit: the ROI ray cast per
+    sensor (each scene has its own model and data), the depth error model once over the
+    ``(N, h, w)`` stack (:func:`apply_depth_noise_batch`: each generator draws what its own
+    call would), the estimator per frame (its RANSAC, open3d's, has no batched form)."""
+    first = sensors[0]
+    for s in sensors:
+        if s._raycaster is None or s._obs_caster is not None or s.keep_depth:
+            raise ConfigError("estimate_raycast_batch needs raycast sensors that keep no depth")
+        if s.noise is None or s._rng is None:
+            raise ConfigError("SimD405.capture() before reset(noise, rng)")
+        if s.depth_intrinsics != first.depth_intrinsics:
+            raise ConfigError("the batch's sensors must share the ROI's intrinsics")
+    depth = np.stack([s._raycaster.capture(d, s.site_id) for s, d in zip(sensors, datas, strict=True)])
+    noisy = apply_depth_noise_batch(
+        depth,
+        first.depth_intrinsics,
+        [s.noise for s in sensors],  # type: ignore[misc]
+        [s._rng for s in sensors],  # type: ignore[misc]
+        [s.episode_error for s in sensors],
+    )
+    return [s.estimate(frame) for s, frame in zip(sensors, noisy, strict=True)]
