@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from inspect_env.core.errors import ActionError
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.registration import EPISODE_S
-from inspect_env.envs.vector_batch import FinishedInfos, BatchedFinish, supports
+from inspect_env.envs.vector_batch import BatchedFinish, FinishedInfos, supports
 from inspect_env.robot.sim import ArmBatch
 
 AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.DISABLED)

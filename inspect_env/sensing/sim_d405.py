@@ -225,7 +225,9 @@ def estimate_raycast_batch(
             raise ConfigError("SimD405.capture() before reset(noise, rng)")
         if s.depth_intrinsics != first.depth_intrinsics:
             raise ConfigError("the batch's sensors must share the ROI's intrinsics")
-    depth = np.stack([s._raycaster.capture(d, s.site_id) for s, d in zip(sensors, datas, strict=True)])
+    depth = np.stack(
+        [s._raycaster.capture(d, s.site_id) for s, d in zip(sensors, datas, strict=True)]
+    )
     noisy = apply_depth_noise_batch(
         depth,
         first.depth_intrinsics,

@@ -159,9 +159,10 @@ class SurrogatePerception:
         generator draws what its own call would): axis hits at ``distance_m`` (N,) [m] along
         the optical axis with true normals ``normal_cam`` (N, 3) [cam]; ``in_view`` (N,) False:
         the axis misses the surface (nothing drawn); ``noises``: each env's grid error model
-        (:meth:`noise_for_grid` of its episode's, which each env's own instance caches). The plane images, the error model and
-        the PCA planes of the envs whose whole grid has data run as ``(N, ...)`` arrays (one
-        batched 3 x 3 ``eigh``); an env with pixels out of range is finished alone."""
+        (:meth:`noise_for_grid` of its episode's, which each env's own instance caches). The
+        plane images, the error model and the PCA planes of the envs whose whole grid has data
+        run as ``(N, ...)`` arrays (one batched 3 x 3 ``eigh``); an env with pixels out of
+        range is finished alone."""
         out: list[NormalEstimate | None] = [None] * len(in_view)
         seen = np.flatnonzero(in_view)
         for i in np.flatnonzero(~in_view).tolist():
