@@ -135,9 +135,7 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._autoreset = np.zeros(num_envs, dtype=bool)
         # The rest of the step over all envs at once where the config allows (vector_batch).
-        self._finish = (
-            BatchedFinish(self.envs) if batched_finish and supports(self.envs) else None
-        )
+        self._finish = BatchedFinish(self.envs) if batched_finish and supports(self.envs) else None
 
     @property
     def batched_finish(self) -> bool:
