@@ -266,6 +266,20 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
                 lambda: bench_batched(n * w, calls, 0, "surrogate", workers=w),
             )
         )
+    if getattr(args, "per_env_finish", False):  # the batched env's old path, same run
+        for label, perception, extra in (
+            ("pipeline", "pipeline", {}),
+            ("pipeline, analytic rays", "pipeline", ANALYTIC),
+            ("surrogate", "surrogate", {}),
+        ):
+            rows.append(
+                (
+                    f"Lite {tag}, {label}, per-env finish",
+                    lambda p=perception, e=extra: bench_batched_procs(
+                        n, calls, procs, p, batched_finish=False, **e
+                    ),
+                )
+            )
     return rows
 
 
@@ -326,6 +340,13 @@ def main(argv: list[str] | None = None) -> int:
         "--repeat", type=int, default=1, metavar="N", help="interleaved rounds (medians)"
     )
     parser.add_argument(
+        "--per-env-finish",
+        action="store_true",
+        help="also run the batched rows with batched_finish=False (each env's finish_step: "
+        "the path before the batch finished the step over all envs), for a before/after "
+        "in one run",
+    )
+    parser.add_argument(
         "--only",
         nargs="*",
         metavar="NAME",
@@ -357,7 +378,9 @@ def main(argv: list[str] | None = None) -> int:
         (
             m
             for k, m in medians.items()
-            if "batched" in k and "surrogate" in k and "procs" not in k and "workers" not in k
+            if "batched" in k
+            and "surrogate" in k
+            and not any(tag in k for tag in ("procs", "workers", "per-env"))
         ),
         None,
     )
