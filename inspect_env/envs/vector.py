@@ -195,16 +195,19 @@ class InspectSurfaceVectorEnv(BatchedEnv):
         stepping = ~self._autoreset
         a = self._check_actions(actions)
         n_steps = np.zeros(self.num_envs, dtype=np.int32)
-        for i in np.flatnonzero(stepping).tolist():
-            env = self.envs[i]
-            env.command(a[i])
-            n_steps[i] = env.physics_substeps()
+        rows = np.flatnonzero(stepping).tolist()
+        if self._finish is not None and rows:
+            self._finish.command(rows, a)
+        else:
+            for i in rows:
+                self.envs[i].command(a[i])
+        for i in rows:
+            n_steps[i] = self.envs[i].physics_substeps()
         self._arms.step(n_steps, stepping)
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        rows = np.flatnonzero(stepping).tolist()
         finished: FinishedInfos | None = None
         if self._finish is not None and rows:
             flat, rewards[rows], terminated[rows], finished = self._finish.finish(rows, a)

@@ -96,6 +96,17 @@ class BatchedFinish:
         self._q_lo = np.array([env._joint_margin_range[0] for env in envs])
         self._q_hi = np.array([env._joint_margin_range[1] for env in envs])
         self._box = np.array([env._workspace for env in envs])  # (N, 3, 2) [m, base]
+        self._action_scale = np.array([env._action_scale for env in envs])
+
+    def command(self, rows: list[int], actions: NDArray[np.float32]) -> None:
+        """``command(actions[i])`` of each env ``i`` in ``rows``: the camera twists turned into
+        base-frame speedL twists over the batch (``rotate_twist``'s products), sent per env."""
+        envs = [self.envs[i] for i in rows]
+        twist_cam = actions[rows].astype(float) * self._action_scale[rows]
+        R = np.array([env._T_base_tcp for env in envs])[:, :3, :3]
+        twist_base = _rotate_twists(twist_cam, R)
+        for j, env in enumerate(envs):
+            env.sim.servo.speed_l(twist_base[j])
 
     def finish(
         self, rows: list[int], actions: NDArray[np.float32]
