@@ -185,3 +185,22 @@ def test_batched_finish_equals_the_per_env_path(kwargs, n, steps):
 def test_batched_finish_option_is_checked():
     with pytest.raises(ValueError, match="batched_finish must be a bool"):
         InspectSurfaceVectorEnv(2, include_depth=False, batched_finish="yes")
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"perception_model": "surrogate", "estimator": "fused"},  # the fused estimator's state
+        {"include_depth": True},  # the image env renders
+    ],
+)
+def test_batched_finish_falls_back_to_each_env_where_it_does_not_apply(kwargs):
+    options = {"include_depth": False, **kwargs}
+    envs = InspectSurfaceVectorEnv(2, **options)
+    try:
+        assert not envs.batched_finish
+        envs.reset(seed=0)
+        _, rewards, *_ = envs.step(np.zeros((2, 6), np.float32))
+        assert np.isfinite(rewards).all()
+    finally:
+        envs.close()
