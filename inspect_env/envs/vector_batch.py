@@ -74,7 +74,14 @@ BATCHED_SOURCES = ("surrogate", "raycast")  # depth sources whose perception run
 
 
 class BatchedFinish:
-    """``finish_step`` of many surrogate envs in one pass (see the module docstring)."""
+    """``finish_step`` of many image-free envs in one pass (see the module docstring).
+
+    It reads and writes each env's step state as ``finish_step`` does (``_step_index``, the
+    TCP pose and twist, the truth record, the frames, the previous action, the lost-view
+    clock, the operator's command), so a change to ``InspectSurfaceEnv.finish_step`` must be
+    made here too: ``tests/test_vector_batch.py`` runs both paths side by side and
+    ``tests/test_vector_env.py`` compares this one with N single envs. The per-env settings
+    it reads (reward weights, bounds, action scale) are fixed at the envs' construction."""
 
     def __init__(self, envs: list[InspectSurfaceEnv]) -> None:
         if not supports(envs):
