@@ -34,7 +34,6 @@ with 130 and SIGTERM with 143, both after writing the report of what finished (P
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import signal
 import sys
@@ -53,6 +52,7 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
+from inspect_env.envs.calibration_file import resolve_calibration
 from inspect_env.envs.cli_options import add_env_options
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
@@ -218,7 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="episode length [s] (default: the scenario's, 15 s; scan 20 s)",
     )
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    add_env_options(p, "estimator", "perception_model")
+    add_env_options(p, "estimator", "perception_model", "calibration")
     p.add_argument(
         "--raycast",
         choices=RAYCAST_METHODS,
@@ -297,6 +297,7 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
         )
     from inspect_env.training.policies import resolve_policy
 
+    args.calibration = resolve_calibration(args.calibration)  # absolute, for every worker
     specs = list(dict.fromkeys(args.policy or ["admittance"]))
     labels = _labels(specs)
     policies = {label: resolve_policy(spec) for label, spec in zip(labels, specs, strict=True)}
@@ -313,6 +314,39 @@ def raycast_override(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
     """The env override of ``--raycast``: none for the default, so default jobs stay as they
     were (and so do their results)."""
     return () if args.raycast == "mujoco" else (("raycast_method", args.raycast),)
+
+
+def calibration_override(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
+    """The env override of ``--calibration FILE`` (checked and made absolute by
+    ``_validate``): none without one, so default jobs stay as they were."""
+    return () if args.calibration is None else (("calibration", args.calibration),)
+
+
+def episode_jobs(
+    policy: Any, scenarios: list[Scenario], args: argparse.Namespace, image: bool
+) -> list[tuple[Any, int]]:
+    """``(EpisodeJob, episodes)`` per scenario for ``policy``: the run options and the env
+    overrides of the flags (``--raycast``, ``--calibration``, the part flags)."""
+    from inspect_env.evaluation import parallel
+
+    flags = (*raycast_override(args), *calibration_override(args))
+    return [
+        (
+            parallel.EpisodeJob(
+                sc.name,
+                policy=policy.spec,
+                noise=args.noise,
+                image=image,
+                duration_s=args.duration,
+                estimator=args.estimator,
+                perception_model=args.perception,
+                env=tuple(sorted((*flags, *part_overrides(args, sc)))),
+                reference=policy.spec == "admittance",
+            ),
+            args.episodes or sc.default_episodes,
+        )
+        for sc in scenarios
+    ]
 
 
 def run_policy(
@@ -336,21 +370,7 @@ def run_policy(
         f"estimator {args.estimator}, perception {args.perception}, on {backend.describe()}",
         flush=True,
     )
-    job = functools.partial(
-        parallel.EpisodeJob,
-        policy=policy.spec,
-        noise=args.noise,
-        image=image,
-        duration_s=args.duration,
-        estimator=args.estimator,
-        perception_model=args.perception,
-        env=raycast_override(args),
-        reference=policy.spec == "admittance",
-    )
-    jobs = [
-        (job(sc.name, env=part_overrides(args, sc)), args.episodes or sc.default_episodes)
-        for sc in scenarios
-    ]
+    jobs = episode_jobs(policy, scenarios, args, image)
     names = [sc.name for sc in scenarios]
     try:
         outcome = parallel.run_eval(jobs, args.seed, out, policy.details, backend, prov)

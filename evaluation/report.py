@@ -186,6 +186,8 @@ def results_header(
             "ctrl_dt_s": env.cfg.ctrl_dt_s,
             "error_model": error_model(env.cfg),
         },
+        # the calibration file the env played (inspect_env.envs.calibration_file), or None
+        "calibration": None if env.calibration is None else env.calibration.record(),
         "duration_s": duration_s,
         "seed_base": seed,
         "episodes_planned": episodes,
@@ -335,10 +337,16 @@ def _error_terms(r: dict) -> str:
     e = r["env"]["error_model"]
     depth = ", ".join(e["depth_terms_on"]) or "none (ideal depth)"
     scales = "; term scales U(0.5, 1.5) per episode" if e["randomise_noise_scales"] else ""
+    servo = f"servo latency {e['servo_latency_s']} s, gain {e['servo_gain']}"
+    cal = r.get("calibration")
+    if cal:  # the file's servo replaces the scenario's draws, its depth terms the preset's
+        played = ", ".join(f"{k} {v:g}" for k, v in (cal["servo"] or {}).items())
+        terms = ", ".join(f"{k} {v:g}" for k, v in (cal["depth"] or {}).items())
+        servo = (f"calibration {Path(cal['path']).name} (sha256 {cal['sha256'][:12]}): "
+                 f"servo {played or servo}; depth terms {terms or 'of the preset'}")  # fmt: skip
     return (
-        f"depth: {depth}{scales}; servo latency {e['servo_latency_s']} s, gain "
-        f"{e['servo_gain']}; mount error {e['mount_error_deg']} deg / {e['mount_error_m']} m; "
-        f"perception latency {e['perception_latency_frames']} frame(s)"
+        f"depth: {depth}{scales}; {servo}; mount error {e['mount_error_deg']} deg / "
+        f"{e['mount_error_m']} m; perception latency {e['perception_latency_frames']} frame(s)"
     )
 
 

@@ -46,6 +46,7 @@ import numpy as np
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs import metrics as M
+from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
 from inspect_env.evaluation.sweep_store import Appender, open_store
@@ -83,6 +84,10 @@ class SweepSpec:
     part: tuple[str, ...] = ()  # --part FILE ... (evaluation.part_cli), with its units, scale
     part_units: str = "m"
     part_scale: float = 1.0
+    # --calibration FILE (absolute; inspect_env.envs.calibration_file) and its SHA-256, so a
+    # resume with another file, or the same file changed, is refused
+    calibration: str | None = None
+    calibration_sha256: str | None = None
 
 
 def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -117,6 +122,8 @@ def job_of(spec: SweepSpec, setting: dict[str, Any]) -> P.EpisodeJob:
     if spec.part:
         env += [("part", spec.part), ("part_scale", spec.part_scale)]
         env.append(("part_units", spec.part_units))
+    if spec.calibration is not None:
+        env.append(("calibration", spec.calibration))
     return P.EpisodeJob(
         spec.scenario,
         spec.policy,
@@ -348,6 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
         p, "perception_model", help="depth + estimator (pipeline) or the fast, slightly "
         "optimistic stand-in (surrogate)",
     )  # fmt: skip
+    add_env_options(p, "calibration")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="also: resume DIR")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--list", action="store_true", help="print the parameters and exit")
@@ -369,13 +377,15 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
                           f"{args.samples}")  # fmt: skip
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    cal = calibration_record(resolve_calibration(args.calibration))
     if resolve_policy(args.policy).needs_image:
         raise ConfigError(f"policy {args.policy}: sweeps run the image-free env only")
     return SweepSpec(args.mode, tuple(args.param), args.samples if args.mode == "random" else 0,
                      args.sample_seed if args.mode == "random" else 0, args.scenario,
                      args.episodes, args.seed, args.noise, args.duration, args.policy,
                      args.perception, part.get("part", ()), part.get("part_units", "m"),
-                     float(args.part_scale))  # fmt: skip
+                     float(args.part_scale), cal and cal["path"],
+                     cal and cal["sha256"])  # fmt: skip
 
 
 def finish(out: Path, spec: SweepSpec, settings: list[dict], done: dict, plots: bool) -> str:

@@ -1,11 +1,12 @@
 """The files of a sweep that make it resumable: ``sweep.json`` and ``episodes.jsonl``.
 
-``sweep.json`` holds the sweep as asked and its settings; a folder is resumed only by the same
-sweep. ``episodes.jsonl`` gets one line per finished episode (setting index, seed, results.json
-record), written, flushed and ``fsync``-ed before the parent counts the episode done, so a kill
-at any moment loses at most the line being written: a last line without its newline is cut off
-on reopening and its episode runs again. Episodes that failed for good are not written, so a
-resume tries them again.
+``sweep.json`` holds the sweep as asked, its settings and the calibration file it plays
+(``calibration``: path, SHA-256, servo, depth terms; null for none); a folder is resumed only
+by the same sweep. ``episodes.jsonl`` gets one line per finished episode (setting index, seed,
+results.json record), written, flushed and ``fsync``-ed before the parent counts the episode
+done, so a kill at any moment loses at most the line being written: a last line without its
+newline is cut off on reopening and its episode runs again. Episodes that failed for good are
+not written, so a resume tries them again.
 """
 
 from __future__ import annotations
@@ -23,8 +24,12 @@ def open_store(out: Path, spec: Any, settings: list[dict]) -> dict[tuple[int, in
     """Create ``out`` for ``spec`` (a ``sweep.SweepSpec``), or reopen it to resume: the
     finished episodes by ``(setting index, seed)``. ``ConfigError`` if ``out`` holds another
     sweep."""
+    from inspect_env.envs.calibration_file import calibration_record
+
     meta = out / "sweep.json"
-    want = {"spec": asdict(spec), "settings": settings}
+    # the calibration the sweep plays (path, SHA-256, servo, depth terms), or None
+    calibration = calibration_record(getattr(spec, "calibration", None))
+    want = {"spec": asdict(spec), "settings": settings, "calibration": calibration}
     if meta.is_file():
         have, want_json = json.loads(meta.read_text()), json.loads(json.dumps(want))
         if have != want_json:  # compared as stored (tuples are JSON lists)

@@ -61,6 +61,7 @@ from inspect_env.core.extras import require
 from inspect_env.core.provenance import Provenance
 from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
+from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
 from inspect_env.envs.cli_options import add_env_option, add_env_options, env_overrides
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
@@ -106,6 +107,8 @@ def env_kwargs(args: argparse.Namespace, training: bool) -> dict[str, Any]:
     if training:
         kw.update(env_overrides(args, "perception_model"))
     kw.update(part_overrides(args))  # --part FILE: train on the user's part
+    if args.calibration is not None:  # --calibration FILE: train and select in the fitted sim
+        kw["calibration"] = args.calibration
     return kw
 
 
@@ -275,6 +278,7 @@ def make_run_config(args: argparse.Namespace, argv: list[str]) -> dict[str, Any]
         "controller": asdict(AdmittanceConfig()),
         "env_id": LITE_ENV_ID,  # the reward version trained on (its weights + train_reward)
         "env": env_kwargs(args, training=False),
+        "calibration": calibration_record(args.calibration),
         "train_reward": flags["reward"] or {},
         "seed": args.seed,
         "train_seeds": f"from {args.seed}, env i episode j: seed + i + j * n_envs",
@@ -369,7 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     add("--eval-s", type=float, default=8.0, help="evaluation episode length [s]")
     add("--checkpoint-every", type=int, default=20_000, help="env steps between checkpoints")
     add("--episode-s", type=float, default=8.0, help="training episode length [s]")
-    add_env_options(p, "preset", "noise")
+    add_env_options(p, "preset", "noise", "calibration")
     add_env_option(
         p,
         "perception_model",
@@ -484,6 +488,7 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     args.reward = dict(args.reward)
     args.bc_teacher = dict(args.bc_teacher)
     check_ranges(args)
+    args.calibration = resolve_calibration(args.calibration)  # checked now, made absolute
     residual_config(args)  # validate early
     from_mapping(RewardWeights, args.reward)
     teacher_config(args)

@@ -46,7 +46,8 @@ import gymnasium as gym
 
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
-from inspect_env.envs.cli_options import add_env_option
+from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
+from inspect_env.envs.cli_options import add_env_option, add_env_options
 from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
@@ -170,6 +171,11 @@ def build_parser() -> argparse.ArgumentParser:
         "files train on, or the depth image + estimator (about 6x slower); held-out results: "
         "inspect-env eval, which uses the pipeline",
     )
+    add_env_options(
+        p, "calibration", help={"calibration": "train and evaluate in the sim fitted to the "
+        "arm and camera: this calibration file (inspect-env calibrate ... --out FILE) in every "
+        "env; overrides a calibration: in the file's env_kwargs"},
+    )  # fmt: skip
     add("--torch-threads", type=int, default=1, help="torch CPU threads")
     add("--out", type=Path, default=Path("runs/zoo"), help="output folder")
     add("--name", default="policy", help="file name of the saved models, without .zip")
@@ -229,6 +235,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
             "normalize must not normalise observations (PolicyIO scales them, and a saved "
             'policy carries no running statistics): use "dict(norm_obs=False, norm_reward=True)"'
         )
+    _calibrate(args, hp)
     if args.timesteps is not None:
         hp["n_timesteps"] = args.timesteps
     if args.n_envs is not None:
@@ -243,6 +250,17 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
             f"asked ({note})"
         )
     return args, hp
+
+
+def _calibrate(args: argparse.Namespace, hp: dict[str, Any]) -> None:
+    """``--calibration FILE``, else the file's ``env_kwargs: {calibration: FILE}``, checked now
+    (``ConfigError`` naming the file and the problem) and put into ``hp``'s env_kwargs as an
+    absolute path; ``args.calibration`` is the same path (None: no calibration)."""
+    env_kwargs = dict(hp.get("env_kwargs") or {})
+    given = args.calibration if args.calibration is not None else env_kwargs.get("calibration")
+    args.calibration = resolve_calibration(given)
+    if args.calibration is not None:
+        hp["env_kwargs"] = {**env_kwargs, "calibration": args.calibration}
 
 
 def make_env_fn(args: argparse.Namespace, hp: dict[str, Any], seed: int, rank: int):
@@ -334,6 +352,7 @@ def run_config_of(args, hp, raw_hp, argv, seed) -> dict[str, Any]:
         "policy_io": io.as_dict(),
         "env_id": args.env,
         "env": eval_env_kwargs(hp, "pipeline"),
+        "calibration": calibration_record(args.calibration),
         "config_file": str(args.config),
         "hyperparams": raw_hp,
         "timesteps_asked": args.timesteps_asked,

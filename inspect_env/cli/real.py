@@ -345,6 +345,8 @@ def _fault_later(server: Any, name: str, at_s: float) -> None:
 
 
 def _twin_parser() -> argparse.ArgumentParser:
+    from inspect_env.envs.cli_options import add_env_option
+
     p = argparse.ArgumentParser(
         prog="inspect-env twin",
         description="A loopback stand-in for a UR e-Series controller (dashboard, RTDE), backed "
@@ -366,13 +368,10 @@ def _twin_parser() -> argparse.ArgumentParser:
     servo.add_argument(
         "--servo-time-constant-s", type=float, default=None, help="first-order lag [s]"
     )
-    servo.add_argument(
-        "--calibration",
-        default=None,
-        metavar="FILE",
-        help="play the servo of this calibration file (inspect-env calibrate ... --out FILE); "
-        "the --servo-* flags override it",
-    )
+    add_env_option(
+        servo, "calibration", help="play the servo of this calibration file (inspect-env "
+        "calibrate ... --out FILE); the --servo-* flags override it",
+    )  # fmt: skip
     add_part_arguments(p)
     return p
 

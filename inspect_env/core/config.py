@@ -77,6 +77,8 @@ class Option:
         optional: ``None`` is valid too (the component's own default).
         flag: the command-line flag of the field where a CLI offers it (``--perception``);
             ``None``: ``--`` + the field name with ``-`` for ``_``.
+        path: the value is a file's path (a CLI takes it as ``FILE``; the field's own check
+            reads the file).
     """
 
     help: str
@@ -89,6 +91,7 @@ class Option:
     pair: bool = False
     optional: bool = False
     flag: str | None = None
+    path: bool = False
 
     def range_text(self) -> str:
         """``{a, b}``, ``[lo, hi] units`` or ``(lo, hi] integer`` as messages print it."""

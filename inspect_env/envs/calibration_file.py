@@ -50,12 +50,20 @@ def read_calibration_file(path: str | Path) -> dict[str, Any]:
     except OSError as exc:
         raise ConfigError(f"calibration {p}: cannot read it ({exc})") from exc
     except Exception as exc:  # yaml.YAMLError
-        raise ConfigError(f"calibration {p}: not valid YAML ({exc})") from exc
+        raise ConfigError(f"calibration {p}: not valid YAML ({_one_line(exc)})") from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ConfigError(f"calibration {p}: not an {FORMAT} file (no 'format: {FORMAT}')")
     if data.get("version") != VERSION:
         raise ConfigError(f"calibration {p}: version {data.get('version')!r}, expected {VERSION}")
     return data
+
+
+def _one_line(exc: Exception) -> str:
+    """A YAML error in one line: its problem and where (PyYAML's own text spans several)."""
+    mark, problem = getattr(exc, "problem_mark", None), getattr(exc, "problem", None)
+    if problem and mark is not None:
+        return f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
+    return " ".join(str(exc).split())
 
 
 def write_block(path: str | Path, name: str, block: dict[str, Any]) -> None:
@@ -97,8 +105,18 @@ class Calibration:
         return replace(base, **dict(self.depth_terms)) if self.depth_terms else base
 
     def record(self) -> dict[str, Any]:
-        """What results record about the calibration a run used."""
-        return {"path": self.path, "sha256": self.sha256}
+        """What results record about the calibration a run used: the file (path, SHA-256) and
+        what the sim took from it (``servo``: the file's latency, gain and time constant it
+        plays; ``depth``: the error model's terms it sets; each None where the file has no such
+        block)."""
+        values = (self.latency_s, self.gain, self.time_constant_s)
+        servo = {k: v for k, v in zip(SERVO_KEYS, values, strict=True) if v is not None}
+        return {
+            "path": self.path,
+            "sha256": self.sha256,
+            "servo": servo or None,
+            "depth": dict(self.depth_terms) or None,
+        }
 
 
 def load_calibration(path: str | Path) -> Calibration:
@@ -122,14 +140,30 @@ def load_calibration(path: str | Path) -> Calibration:
         raise ConfigError(
             f"calibration {p}: unknown depth terms {unknown}; valid: {', '.join(sorted(valid))}"
         )
-    DepthNoiseConfig(**{k: float(v) for k, v in terms.items()})  # range checks
-    cal = Calibration(
-        str(p),
-        hashlib.sha256(p.read_bytes()).hexdigest(),
-        depth_terms=tuple(sorted((k, float(v)) for k, v in terms.items())),
-        **values,
-    )
     from inspect_env.robot.servo import ServoConfig
 
-    replace(ServoConfig(), **cal.servo_overrides)  # range checks (ConfigError)
+    try:
+        depth = tuple(sorted((k, float(v)) for k, v in terms.items()))
+        DepthNoiseConfig(**dict(depth))  # range checks
+        cal = Calibration(str(p), hashlib.sha256(p.read_bytes()).hexdigest(), depth_terms=depth,
+                          **values)  # fmt: skip
+        replace(ServoConfig(), **cal.servo_overrides)  # range checks
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ConfigError(f"calibration {p}: {exc}") from exc
     return cal
+
+
+def resolve_calibration(path: str | os.PathLike | None) -> str | None:
+    """A command line's ``--calibration FILE`` (or a config file's ``calibration:``) checked
+    now, before any work starts (``ConfigError`` naming the file and what is wrong with it),
+    and made absolute, so worker processes elsewhere read the same file; None stays None."""
+    if path is None:
+        return None
+    p = Path(path).expanduser().resolve()
+    load_calibration(p)
+    return str(p)
+
+
+def calibration_record(path: str | os.PathLike | None) -> dict[str, Any] | None:
+    """:meth:`Calibration.record` of the file at ``path``, None for none."""
+    return None if path is None else load_calibration(path).record()

@@ -82,6 +82,8 @@ def add_env_option(
         kw["choices"] = opt.choices
     elif isinstance(value, bool):
         kw["action"] = argparse.BooleanOptionalAction
+    elif opt.path:
+        kw.update(metavar="FILE")
     elif opt.pair:
         kw.update(nargs=2, type=_number(opt, flag), metavar=("LO", "HI"))
         kw["help"] = f"{text}, a range drawn per episode, within {opt.range_text()}"

@@ -312,7 +312,11 @@ class EnvConfig:
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
     # episode's servo latency / gain draws (and adds its time constant), its depth terms go on
     # top of the noise preset. None: the scenario's own distributions.
-    calibration: str | None = None
+    calibration: str | None = option(
+        None, help="play the servo and depth error terms of this calibration file (inspect-env "
+        "calibrate ... --out FILE) instead of the scenario's draws; results record its path "
+        "and SHA-256", optional=True, path=True,
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         _check_part_options(self)
