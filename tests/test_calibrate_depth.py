@@ -108,3 +108,89 @@ def test_bad_input_is_refused_in_one_line_and_nothing_is_written(tmp_path: Path,
     _refused(capsys, tmp_path, full, "1 --distances for 2 distances", "--distances", "0.2")
     with pytest.raises(DepthCalibrationError, match="need >= 10"):
         fit_depth(load_frames(_npz(tmp_path / "few.npz", np.concatenate([good[:5], good[12:17]]))))
+
+
+# --- RealSense recordings (pyrealsense2 playback) ------------------------------------------------
+ROS1_BAG = Path(__file__).parent / "data" / "flat_target_ros1.bag"
+ROS1_BAG_FRAMES_SHA256 = "8ee55dd067e6a12b770242098be44f710cd77ab9bc208af2f3cf04ca09c77c89"
+
+
+def test_a_realsense_recording_fits_as_the_npz_of_the_same_frames(tmp_path: Path) -> None:
+    """Frames recorded through pyrealsense2 (a software depth sensor and ``rs.recorder``: the
+    .db3 that librealsense >= 2.56 writes, or a .bag before it) load back bit for bit, with
+    the recorded depth unit and intrinsics, and give the fit of the same frames in a .npz."""
+    pytest.importorskip("pyrealsense2")
+    from realsense_recording import recorder_suffix, write_realsense_recording
+
+    rng = np.random.default_rng(3)
+    depth = np.concatenate([_frames(z, 10, rng) for z in (0.2, 0.3)])
+    rec = tmp_path / f"flat{recorder_suffix()}"
+    write_realsense_recording(rec, depth, 1e-4, INTR.fx, INTR.fy, INTR.cx, INTR.cy)
+    from_rs, from_npz = load_frames(rec), load_frames(_npz(tmp_path / "same.npz", depth))
+    assert len(from_rs) == len(from_npz) == 2
+    for a, b in zip(from_rs, from_npz, strict=True):
+        assert np.array_equal(a.depth, b.depth)
+        assert a.depth_scale == pytest.approx(1e-4, rel=1e-6)  # stored as float32
+        assert (a.intrinsics.width, a.intrinsics.height) == (INTR.width, INTR.height)
+        assert a.intrinsics.fx == pytest.approx(INTR.fx, rel=1e-6)
+        assert a.intrinsics.cx == pytest.approx(INTR.cx, rel=1e-6)
+    out = tmp_path / "calib.yml"
+    assert calibrate_main(["depth", str(rec), "--out", str(out)]) == 0
+    fit_rs, fit_npz = yaml.safe_load(out.read_text())["depth"], fit_depth(from_npz)
+    assert fit_rs["source"] == str(rec) and fit_rs["terms"].keys() == fit_npz["terms"].keys()
+    for name, value in fit_npz["terms"].items():
+        assert fit_rs["terms"][name] == pytest.approx(value, rel=1e-5), name
+    for r, n in zip(fit_rs["report"], fit_npz["report"], strict=True):
+        assert r["axial_std_m_measured"] == pytest.approx(n["axial_std_m_measured"], rel=1e-5)
+        assert r["hole_fraction_measured"] == pytest.approx(n["hole_fraction_measured"])
+
+
+def test_a_ros1_bag_of_an_older_librealsense_loads_bit_for_bit() -> None:
+    """tests/data/flat_target_ros1.bag, recorded by pyrealsense2 2.55 (ROS1 .bag;
+    scripts/dev/make_bag_fixture.py): the frames, depth unit and intrinsics it was made with."""
+    pytest.importorskip("pyrealsense2")
+    import hashlib
+
+    stages = load_frames(ROS1_BAG)
+    depth = np.concatenate([s.depth for s in stages])
+    assert depth.shape == (20, 36, 64) and [len(s.depth) for s in stages] == [10, 10]
+    assert hashlib.sha256(np.ascontiguousarray(depth).tobytes()).hexdigest() == (
+        ROS1_BAG_FRAMES_SHA256
+    )
+    intr = stages[0].intrinsics
+    assert intr.fx == pytest.approx(426.6 * 64 / 848, rel=1e-6) and (intr.cx, intr.cy) == (32, 18)
+    assert stages[0].depth_scale == pytest.approx(1e-4, rel=1e-6)
+    medians = [float(np.median(s.depth[s.depth > 0])) * 1e-4 for s in stages]
+    assert medians == pytest.approx([0.20, 0.30], abs=1e-4)
+
+
+@pytest.mark.parametrize("content", [b"", b"#ROSBAG V2.0\n" + bytes(200), bytes(range(256)) * 8])
+@pytest.mark.parametrize("suffix", [".bag", ".db3"])
+def test_an_empty_or_corrupt_realsense_file_is_refused_in_one_line(
+    tmp_path: Path, capsys, content: bytes, suffix: str
+) -> None:
+    pytest.importorskip("pyrealsense2")
+    f = tmp_path / f"bad{suffix}"
+    f.write_bytes(content)
+    _refused(capsys, tmp_path, f, f"{f}: not a readable RealSense {suffix} recording (")
+
+
+@pytest.mark.parametrize("keep", [0.5, 0.95])
+def test_a_cut_realsense_recording_is_refused_in_one_line(tmp_path: Path, capsys, keep) -> None:
+    """A .bag cut short (a copy stopped part way; its index is at the end): librealsense
+    cannot open it, and the refusal says so in one line."""
+    pytest.importorskip("pyrealsense2")
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(ROS1_BAG.read_bytes()[: int(ROS1_BAG.stat().st_size * keep)])
+    _refused(capsys, tmp_path, cut, f"{cut}: not a readable RealSense .bag recording (")
+
+
+def test_a_realsense_recording_of_another_camera_is_refused(tmp_path: Path, capsys) -> None:
+    pytest.importorskip("pyrealsense2")
+    from realsense_recording import recorder_suffix, write_realsense_recording
+
+    depth = _frames(0.2, 10, np.random.default_rng(4), edge=False)
+    rec = tmp_path / f"d435{recorder_suffix()}"
+    write_realsense_recording(rec, depth, 1e-4, INTR.fx, INTR.fy, INTR.cx, INTR.cy,
+                              camera="Intel RealSense D435")  # fmt: skip
+    _refused(capsys, tmp_path, rec, "recorded with camera 'Intel RealSense D435', not a D405")

@@ -4,7 +4,8 @@ Input: a static camera looking at a flat target (fronto-parallel is best), ``N >
 at each of several distances (a *stage*). Frames come from a ``.npz`` (``depth`` (N, H, W)
 uint16, ``depth_scale`` [m/unit], ``fx, fy, cx, cy`` [px]; optional ``stage`` (N,) labels or
 ``distance_m`` (N,) true distances), a recording (``bridge --record DIR``) or a RealSense
-``.bag`` (pyrealsense2 playback); frames are grouped into stages by their median depth where
+recording (pyrealsense2 playback: a ROS1 ``.bag``, or the ROS2 ``.db3`` that librealsense
+>= 2.56 records); frames are grouped into stages by their median depth where
 no labels are given. Everything is done in disparity, where the model's terms live: with
 ``fB`` the focal length (848-wide pixels) times the baseline, a depth ``Z`` has the
 disparity error ``e = fB (1/Z - 1/Z_ref)`` [px].
@@ -52,6 +53,9 @@ MIN_FRAMES = 10
 BLOCK_PX = 16
 TARGET_REL = 0.05  # the target: within 5 % of the stage's median depth
 FLAT_REL = 0.01  # a flat target: plane-fit RMS residual below 1 % of the depth
+# RealSense recordings (pyrealsense2 playback): ROS1 .bag (librealsense < 2.56 and the older
+# RealSense Viewer) and ROS2 rosbag2 .db3 (what librealsense >= 2.56 records)
+REALSENSE_SUFFIXES = (".bag", ".db3")
 
 
 class DepthCalibrationError(InspectEnvError):
@@ -135,23 +139,36 @@ def _from_recording(d: Path) -> tuple[NDArray[np.uint16], float, Intrinsics, Non
 
 
 def _from_bag(path: Path) -> tuple[NDArray[np.uint16], float, Intrinsics, None, None]:
+    """The depth frames of a RealSense recording (``.bag`` or ``.db3``), its depth unit and
+    intrinsics, played back by pyrealsense2 as fast as it reads; ``DepthCalibrationError`` for
+    a file it cannot play (empty, cut short, not a recording), one without a depth stream or
+    frames, or one of another camera than a D405."""
     try:
         import pyrealsense2 as rs
     except ImportError as exc:
         raise DepthCalibrationError(
             f"reading {path} needs pyrealsense2: pip install 'inspect-env[real]'"
         ) from exc
+    kind = f"RealSense {path.suffix.lower()} recording"
     cfg, pipe = rs.config(), rs.pipeline()
     try:
         cfg.enable_device_from_file(str(path), repeat_playback=False)
         profile = pipe.start(cfg)
     except RuntimeError as exc:
-        raise DepthCalibrationError(f"{path}: not a readable RealSense .bag ({exc})") from exc
+        raise DepthCalibrationError(f"{path}: not a readable {kind} ({exc})") from exc
     try:
-        profile.get_device().as_playback().set_real_time(False)
-        stream = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+        device = profile.get_device()
+        name = rs.camera_info.name
+        model = device.get_info(name) if device.supports(name) else None
+        if model is not None and "D405" not in model:
+            raise DepthCalibrationError(f"{path}: recorded with camera {model!r}, not a D405")
+        device.as_playback().set_real_time(False)
+        try:
+            stream = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+        except RuntimeError as exc:
+            raise DepthCalibrationError(f"{path}: no depth stream in the {kind}") from exc
         i = stream.get_intrinsics()
-        scale = float(profile.get_device().first_depth_sensor().get_depth_scale())
+        scale = float(device.first_depth_sensor().get_depth_scale())
         frames = []
         while True:
             ok, fs = pipe.try_wait_for_frames(1000)
@@ -161,7 +178,7 @@ def _from_bag(path: Path) -> tuple[NDArray[np.uint16], float, Intrinsics, None, 
     finally:
         pipe.stop()
     if not frames:
-        raise DepthCalibrationError(f"{path}: no depth frames in the .bag")
+        raise DepthCalibrationError(f"{path}: no depth frames in the {kind}")
     depth = np.stack(frames).astype(np.uint16)
     return depth, scale, _intrinsics(i.fx, i.fy, i.ppx, i.ppy, depth.shape), None, None
 
@@ -174,10 +191,12 @@ def load_frames(source: str | Path, distances_m: list[float] | None = None) -> l
         depth, scale, intr, labels, dist = _from_recording(p)
     elif p.suffix == ".npz" and p.is_file():
         depth, scale, intr, labels, dist = _from_npz(p)
-    elif p.suffix == ".bag" and p.is_file():
+    elif p.suffix.lower() in REALSENSE_SUFFIXES and p.is_file():
         depth, scale, intr, labels, dist = _from_bag(p)
     else:
-        raise DepthCalibrationError(f"{p}: not a recording directory, a .npz or a .bag file")
+        raise DepthCalibrationError(
+            f"{p}: not a recording directory, a .npz, or a RealSense .bag / .db3 file"
+        )
     if not (0 < scale < 0.01):
         raise DepthCalibrationError(f"depth_scale {scale!r} m per unit is not a depth unit")
     if labels is None:

@@ -34,7 +34,9 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("source", help="a recording DIR (bridge --record) or a bridge log (JSON lines)")
     s.add_argument("--out", default=None, help="write the servo block into this YAML file")
     d = sub.add_parser("depth", help="the D405 error model's terms from a flat target")
-    d.add_argument("source", help="a recording DIR, a FILE.npz or a RealSense FILE.bag")
+    d.add_argument(
+        "source", help="a recording DIR, a FILE.npz or a RealSense recording (FILE.bag, .db3)"
+    )
     d.add_argument("--out", default=None, help="write the depth block into this YAML file")
     d.add_argument(
         "--distances",
