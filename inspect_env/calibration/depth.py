@@ -56,6 +56,7 @@ FLAT_REL = 0.01  # a flat target: plane-fit RMS residual below 1 % of the depth
 # RealSense recordings (pyrealsense2 playback): ROS1 .bag (librealsense < 2.56 and the older
 # RealSense Viewer) and ROS2 rosbag2 .db3 (what librealsense >= 2.56 records)
 REALSENSE_SUFFIXES = (".bag", ".db3")
+FOCAL_REL = 0.15  # a D405's focal length, within 15 % (units differ by a few %)
 
 
 class DepthCalibrationError(InspectEnvError):
@@ -90,11 +91,20 @@ def parse_distances(text: str | None) -> list[float] | None:
 
 
 def _intrinsics(fx: float, fy: float, cx: float, cy: float, shape: tuple[int, ...]) -> Intrinsics:
+    """The frames' intrinsics, refused where they cannot be a D405 stream of the frames' size:
+    the principal point off the middle 40 % of the frame, or a focal length more than
+    ``FOCAL_REL`` from the D405's at that width (``D405_FX_848_PX * w / 848``; the fit reads
+    the disparity's scale from it). The usual cause: intrinsics of another resolution."""
     h, w = int(shape[-2]), int(shape[-1])
-    if not (0 <= cx <= w and 0 <= cy <= h and fx > 0 and fy > 0):
+    fx_d405 = D405_FX_848_PX * w / 848
+    centred = 0.3 * w <= cx <= 0.7 * w and 0.3 * h <= cy <= 0.7 * h
+    focal = all(abs(f / fx_d405 - 1) <= FOCAL_REL for f in (fx, fy))
+    if not (centred and focal):
         raise DepthCalibrationError(
-            f"the intrinsics do not fit the {w}x{h} frames (fx={fx:g}, cx={cx:g}, cy={cy:g} px): "
-            "frames and intrinsics from different streams or resolutions?"
+            f"the intrinsics do not fit the {w}x{h} frames (fx={fx:g}, fy={fy:g}, cx={cx:g}, "
+            f"cy={cy:g} px; a D405 at {w} px wide has fx about {fx_d405:.1f} px and the "
+            "principal point near the centre): frames and intrinsics from different streams "
+            "or resolutions?"
         )
     return Intrinsics(float(fx), float(fy), float(cx), float(cy), w, h)
 

@@ -130,6 +130,20 @@ def _commands(cycles: list[dict[str, Any]]) -> tuple[F, F]:
     return np.asarray(t), np.asarray(u, dtype=float)
 
 
+def _check_arm(model: Any, where: Path) -> None:
+    """Refuse a run recorded on another robot model than the sim's UR5e (the fit drives the
+    UR5e's kinematics and servo from the recorded joints); a run that does not name its model
+    (an older recording, an arm whose dashboard does not say) is taken as one."""
+    from inspect_env.real.arm import robot_model
+
+    named = robot_model(str(model or ""))
+    if named is not None and named not in ("UR5", "UR5e"):
+        raise ServoCalibrationError(
+            f"{where}: recorded on a {named}, and the sim is a UR5e: its servo cannot be "
+            "fitted to another arm"
+        )
+
+
 def load_servo_data(path: str | Path) -> ServoData:
     """Commands and response from a recording directory or a bridge log (JSON lines)."""
     p = Path(path)
@@ -144,6 +158,7 @@ def _from_recording(d: Path) -> ServoData:
     from inspect_env.real.recording import read_recording
 
     rec = read_recording(d)
+    _check_arm(rec.meta.get("arm", {}).get("model"), d)
     samples = np.array([s for c in rec.cycles for s in c["samples"]], dtype=float)
     if samples.size == 0:
         raise ServoCalibrationError(f"{d}: the recording holds no RTDE samples")
@@ -159,11 +174,27 @@ def _from_recording(d: Path) -> ServoData:
     return ServoData(t_cmd, u, t_s, y, accel, str(d), rec.column("rtde", "q")[0])
 
 
-def _from_log(path: Path) -> ServoData:
+def _log_lines(path: Path) -> list[Any]:
+    """The records of a bridge log; a last line cut short (the bridge killed while writing
+    it: no newline, not JSON) is dropped, as a recording reads to its last complete cycle."""
     try:
-        lines = [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+        text = path.read_text()
+    except UnicodeDecodeError as exc:
+        raise ServoCalibrationError(f"{path}: not a bridge log (JSON lines): {exc}") from exc
+    rows = [x for x in text.splitlines() if x.strip()]
+    if rows and not text.endswith("\n"):
+        try:
+            json.loads(rows[-1])
+        except ValueError:
+            rows.pop()
+    try:
+        return [json.loads(x) for x in rows]
     except ValueError as exc:
         raise ServoCalibrationError(f"{path}: not a bridge log (JSON lines): {exc}") from exc
+
+
+def _from_log(path: Path) -> ServoData:
+    lines = _log_lines(path)
     cycles = [r for r in lines if isinstance(r, dict) and "cycle" in r and "obs" in r]
     if not cycles:
         raise ServoCalibrationError(f"{path}: no cycle records (not a bridge log, or empty)")
@@ -177,7 +208,8 @@ def _from_log(path: Path) -> ServoData:
             for c in cycles
         ]
     )
-    start = next((r for r in lines if r.get("event") == "start"), {})
+    start = next((r for r in lines if isinstance(r, dict) and r.get("event") == "start"), {})
+    _check_arm(start.get("arm"), path)
     accel = float(start.get("limits", {}).get("accel_max", 1.0))
     t_cmd, u = _commands(cycles)
     # one state per cycle, read before the policy ran: the cycle's end bounds its read time

@@ -25,6 +25,7 @@ the active TCP), ``kick()`` the watchdog, ``speed_stop()``, ``close()``.
 from __future__ import annotations
 
 import faulthandler
+import re
 import socket
 import sys
 import threading
@@ -213,12 +214,20 @@ def dashboard_query(host: str, commands: list[str], timeout_s: float) -> list[st
         return replies
 
 
-def preflight(host: str, timeout_s: float = 5.0) -> None:
-    """Refuse an unreachable host or a robot that cannot be commanded (``BridgeError``)."""
+def robot_model(reply: str) -> str | None:
+    """The robot model of the dashboard's ``get robot model`` reply (``UR5``, ``UR10``, ...;
+    e-Series and CB3 name it alike), None for a reply that names none (an older PolyScope)."""
+    return reply if re.fullmatch(r"UR\d+e?", reply.strip()) else None
+
+
+def preflight(host: str, timeout_s: float = 5.0) -> str | None:
+    """Refuse an unreachable host or a robot that cannot be commanded (``BridgeError``);
+    returns the robot's model (:func:`robot_model`)."""
     try:
-        remote, mode, safety = dashboard_query(
-            host, ["is in remote control", "robotmode", "safetystatus"], timeout_s
-        )
+        remote, mode, safety, model = dashboard_query(
+            host, ["is in remote control", "robotmode", "safetystatus", "get robot model"],
+            timeout_s,
+        )  # fmt: skip
         socket.create_connection((host, 30004), timeout=timeout_s).close()
     except OSError as exc:
         raise BridgeError(
@@ -241,6 +250,7 @@ def preflight(host: str, timeout_s: float = 5.0) -> None:
             f"robot {host} is in safety state {safety!r}: clear the stop on the "
             "pendant (inspect its cause first)"
         )
+    return robot_model(model)
 
 
 def bounded(fn: Callable[[], Any], timeout_s: float, what: str) -> Any:
@@ -291,7 +301,7 @@ class RtdeArm(ArmBackend):
         """Pre-flight, then both interfaces, TCP set to the camera, watchdog armed."""
         rtde_control, rtde_receive = import_ur_rtde("rtde_control", "rtde_receive")
         cfg = self.config
-        preflight(self.host, cfg.connect_timeout_s)
+        self.model = preflight(self.host, cfg.connect_timeout_s) or self.model  # recordings
         self._r = _with_deadline(
             lambda: rtde_receive.RTDEReceiveInterface(self.host),
             cfg.connect_timeout_s,

@@ -192,6 +192,7 @@ class Bridge:
         self._write(
             {
                 "event": "start",
+                "arm": self.env.arm.model,
                 "dry_run": self.env.dry_run,
                 "fps": self.env.camera.fps,
                 "limits": self.env.supervisor.config.__dict__,
