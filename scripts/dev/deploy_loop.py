@@ -3,7 +3,9 @@
 The twin plays an "unknown" arm (``--servo-latency-s``, ``--servo-gain``,
 ``--servo-time-constant-s``); the bridge records an excitation run on it; ``inspect-env
 calibrate servo`` fits the recording; the paper's controller then runs on the twin (the "real"
-run) and in the sim, nominal and calibrated, on the same scene: the convergence time of each.
+run) and in the sim, nominal and calibrated, on the same scene: ``inspect-env eval`` and
+``inspect-env eval --calibration calib.yml``, the convergence time of each. Every step is the
+command a user runs (printed as it runs).
 
     MUJOCO_GL=egl .venv/bin/python scripts/dev/deploy_loop.py --out /tmp/loop
 """
@@ -23,14 +25,19 @@ SCENE = ("human-30", 3)
 
 
 def _cli(*args: str) -> list[str]:
-    return [sys.executable, "-m", "inspect_env.cli.real", *args]
+    """``inspect-env ARGS`` (the installed command beside this Python), printed."""
+    print("$ inspect-env " + " ".join(args), flush=True)
+    return [str(Path(sys.executable).with_name("inspect-env")), *args]
+
+
+def _inspect_env(*args: str) -> None:
+    subprocess.run(_cli(*args), check=True)
 
 
 def _bridge(host: str, out: Path, name: str, *extra: str) -> None:
     scenario, seed = SCENE
-    cmd = _cli("bridge", "--robot", host, "--camera", "twin", "--scenario", scenario)
-    cmd += ["--seed", str(seed), "--log", str(out / f"{name}.jsonl"), *extra]
-    subprocess.run(cmd, check=True)
+    _inspect_env("bridge", "--robot", host, "--camera", "twin", "--scenario", scenario,
+                 "--seed", str(seed), "--log", str(out / f"{name}.jsonl"), *extra)  # fmt: skip
 
 
 def _twin_convergence_s(log: Path) -> float:
@@ -41,10 +48,15 @@ def _twin_convergence_s(log: Path) -> float:
     return convergence_time_s(t, [r["truth"]["error_deg"] for r in cycles])
 
 
-def _sim_convergence_s(calibration: str | None, duration_s: float) -> float:
-    from inspect_env.calibration.evaluate import sim_convergence_s
-
-    return sim_convergence_s(*SCENE, duration_s, calibration)
+def _eval_convergence_s(out: Path, duration_s: float, *extra: str) -> tuple[float, dict]:
+    """``inspect-env eval`` of the paper's controller on the scene, one episode: its
+    convergence time [s] and the results.json's ``calibration`` record."""
+    scenario, seed = SCENE
+    _inspect_env("eval", "--scenario", scenario, "--seed", str(seed), "--episodes", "1",
+                 "--duration", str(duration_s), "--workers", "1", "--no-plots",
+                 "--out", str(out), *extra)  # fmt: skip
+    results = json.loads((out / scenario / "results.json").read_text())
+    return float(results["episodes"][0]["convergence_time_s"] or np.inf), results["calibration"]
 
 
 def main() -> int:
@@ -67,7 +79,9 @@ def main() -> int:
     try:
         time.sleep(8.0)  # the twin builds its scene
         t0 = time.perf_counter()
-        _bridge(args.host, out, "excitation", "--policy", "excitation", "--duration", "34",
+        # the sequence is 1005 cycles, 33.5 s at 30 Hz; 45 s lets a loop slowed by a busy machine
+        # (25 Hz at a load average of 8) finish it (then the excitation commands rest)
+        _bridge(args.host, out, "excitation", "--policy", "excitation", "--duration", "45",
                 "--record", str(out / "excitation"))  # fmt: skip
         t_record = time.perf_counter() - t0
         _bridge(args.host, out, "admittance", "--duration", str(args.duration))
@@ -76,14 +90,16 @@ def main() -> int:
         twin.wait(10)
     t0 = time.perf_counter()
     calib = out / "calib.yml"
-    from inspect_env.cli.calibrate import main as calibrate
-
-    if calibrate(["servo", str(out / "excitation"), "--out", str(calib)]) != 0:
+    try:
+        _inspect_env("calibrate", "servo", str(out / "excitation"), "--out", str(calib))
+    except subprocess.CalledProcessError:
         return 1
     t_fit = time.perf_counter() - t0
     real_s = _twin_convergence_s(out / "admittance.jsonl")
-    nominal_s = _sim_convergence_s(None, args.duration)
-    calibrated_s = _sim_convergence_s(str(calib), args.duration)
+    nominal_s, _ = _eval_convergence_s(out / "eval-nominal", args.duration)
+    calibrated_s, record = _eval_convergence_s(
+        out / "eval-calibrated", args.duration, "--calibration", str(calib)
+    )
     end = json.loads((out / "excitation" / "end.json").read_text())
     print(f"the arm the twin played: latency {args.latency_s} s, gain {args.gain}, "
           f"time constant {args.time_constant_s} s")  # fmt: skip
@@ -94,6 +110,7 @@ def main() -> int:
     print(f"  twin (the 'real' arm):     {real_s:.2f} s")
     print(f"  sim, nominal servo:        {nominal_s:.2f} s  ({nominal_s - real_s:+.2f} s)")
     print(f"  sim, calibrated servo:     {calibrated_s:.2f} s  ({calibrated_s - real_s:+.2f} s)")
+    print(f"calibration in results.json: {record}")
     return 0 if np.isfinite(real_s) else 1
 
 
