@@ -4,8 +4,10 @@ Rows: the anchor, Gymnasium's ``Pusher-v5`` rendering a 424x240 ``depth_array`` 
 (random actions; the image size of our D405 frame), then the image variant, the image-free one
 (``Lite``) and ``Lite`` with the perception surrogate (``perception_model="surrogate"``), then
 the batched env (:mod:`inspect_env.envs.vector`, ``--num-envs`` scenes a call, in ``--procs``
-processes) with each perception. Our rows run the reference controller on the randomised
-preset (a new seeded scene every 150 steps, or at an episode's end); only ``step`` is timed.
+processes) with each perception, then the plane scene and a part scene (the shipped 35k-triangle
+weld plate, issue 23: within 1.5x of the plane's steps/s) for both env ids. Our rows run the
+reference controller on the randomised preset (a new seeded scene every 150 steps, or at an
+episode's end); only ``step`` is timed.
 The batched rows run ``--batched-calls`` calls of ``--num-envs`` scenes (episodes of 150
 steps, autoreset). Real-time factor = simulated seconds / wall seconds; ``x anchor`` =
 steps/s over the anchor's steps/s in the same round (nan where ``--only`` leaves the
@@ -215,6 +217,8 @@ TARGETS: dict[str, list[tuple[str, float, str]]] = {
 
 
 def _targets(name: str) -> list[tuple[str, float, str]]:
+    if name.endswith((", plane", ", part 35k tri")):
+        return []  # issue 23's rows: their target is the part / plane ratio (part_verdict)
     if "batched" in name and "workers" not in name:
         if "surrogate" in name:
             return [("core", 5000.0, ">= 5,000 steps/s/core")]
@@ -259,6 +263,7 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
             lambda: bench_batched_procs(n, calls, procs, "surrogate"),
         ),
     ]
+    rows += _part_rows(steps)
     if w > 1:
         rows.append(
             (
@@ -267,6 +272,38 @@ def _rows(args: argparse.Namespace) -> list[tuple[str, Callable[[], dict[str, fl
             )
         )
     return rows
+
+
+# Issue 23's rows: a part scene (the shipped 35k-triangle weld plate) beside the plane scene,
+# both env ids; the part row's target: steps/s within PART_TARGET_X of the plane row's.
+PART_FILE = "weld_plate.ply"
+PART_TARGET_X = 1.5
+PART_ROW_IDS = (("InspectSurface-v1 (image)", True), ("InspectSurfaceLite-v1", False))
+
+
+def _part_rows(steps: int) -> list[tuple[str, Callable[[], dict[str, float]]]]:
+    from inspect_env.scene.part import shipped_parts
+
+    plate = next(p for p in shipped_parts() if p.endswith(PART_FILE))
+    rows: list[tuple[str, Callable[[], dict[str, float]]]] = []
+    for env_id, depth in PART_ROW_IDS:
+        rows.append((f"{env_id}, plane", lambda d=depth: bench_variant(
+            d, steps, 0, "pipeline", surface_kinds=("plane",))))  # fmt: skip
+        rows.append((f"{env_id}, part 35k tri", lambda d=depth: bench_variant(
+            d, steps, 0, "pipeline", part=plate)))  # fmt: skip
+    return rows
+
+
+def part_verdict(name: str, medians: dict[str, dict[str, float]]) -> str:
+    """``plane / part 1.32x: within 1.5x met`` for a part row whose plane row ran; else ""."""
+    if not name.endswith(", part 35k tri"):
+        return ""
+    plane = medians.get(name.replace(", part 35k tri", ", plane"))
+    if plane is None:
+        return ""
+    ratio = plane["steps_per_s"] / medians[name]["steps_per_s"]
+    ok = "met" if ratio <= PART_TARGET_X else "NOT met"
+    return f"plane / part {ratio:.2f}x: within {PART_TARGET_X}x {ok}"
 
 
 def select_rows(
@@ -371,6 +408,7 @@ def main(argv: list[str] | None = None) -> int:
             + (f" ({m[key]:.2f}x)" if key == "x_single" else "")
             for key, bar, text in _targets(name)
         ]
+        verdicts += [v for v in (part_verdict(name, medians),) if v]
         print(
             f"{name:<46}{m['steps_per_s']:>9.1f}{m['real_time_factor']:>7.2f}"
             f"{m['x_anchor']:>9.2f}{m['median_ms']:>10.2f}"

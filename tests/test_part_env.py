@@ -271,3 +271,48 @@ def test_the_batched_env_takes_a_part(ball_mm):
     _, _, terminated, _, info = envs.step(np.zeros((2, 6)))
     assert not terminated.any() and np.isfinite(info["error_deg"]).all()
     envs.close()
+
+
+def test_aligned_pose_puts_the_axis_on_the_normal_by_the_smallest_turn():
+    """Where the law takes a start (scene.part_start.aligned_pose): axis on -n, at the standoff
+    along n from the anchor, turned by exactly the start's tilt (its roll kept)."""
+    from inspect_env.core.frames import matrix_to_rotvec
+    from inspect_env.scene.episode import camera_start
+    from inspect_env.scene.part_start import aligned_pose
+
+    rng = np.random.default_rng(7)
+    for _ in range(25):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        anchor, tilt = rng.normal(size=3) * 0.2, math.radians(rng.uniform(1.0, 45.0))
+        R, _ = camera_start(n, anchor, tilt, rng.uniform(0, 2 * math.pi),
+                            rng.uniform(-1.0, 1.0), 0.3)  # fmt: skip
+        R_al, p_al = aligned_pose(R, n, anchor, 0.3)
+        np.testing.assert_allclose(R_al.T @ R_al, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(R_al[:, 2], -n, atol=1e-12)
+        np.testing.assert_allclose(p_al, anchor + 0.3 * n, atol=1e-12)
+        turn = matrix_to_rotvec(R_al @ R.T)
+        assert np.linalg.norm(turn) == pytest.approx(tilt, abs=1e-9)
+        assert abs(turn @ R[:, 2]) < 1e-9  # about an axis across the optical axis: no roll
+
+
+def test_start_sampler_refuses_a_start_the_noise_leaves_unmeasurable(ball_mm):
+    """The ``unmeasurable`` rule with the episode's depth noise: a start on the 240 mm ball
+    that the estimator measures through the D405's noise is kept; the same start through
+    60x the axial noise (about 6 mm at 0.3 m) is refused."""
+    import dataclasses
+    from collections import Counter
+
+    from inspect_env.scene.part_start import aligned_pose
+
+    env = gym.make("InspectSurfaceLite-v1", part=str(ball_mm), part_units="mm").unwrapped
+    sampler, rng, refused = env._part_sampler, np.random.default_rng(0), Counter()
+    ep = next(e for e in (sampler.draw(rng, 0, refused) for _ in range(200)) if e is not None)
+    kind = sampler.kinds[0]
+    aligned = aligned_pose(ep.R_world_cam, ep.normal_world, ep.anchor_world, env.cfg.standoff_m)
+    args = (kind, ep.R_world_surface, ep.p_world_surface, (ep.R_world_cam, ep.p_world_cam),
+            aligned, ep.normal_world)  # fmt: skip
+    assert not sampler._unmeasurable(*args, ep.noise)
+    loud = dataclasses.replace(ep.noise, axial_scale=60.0)
+    assert sampler._unmeasurable(*args, loud)
+    env.close()

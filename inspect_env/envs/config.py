@@ -62,6 +62,7 @@ from inspect_env.core.errors import ConfigError
 from inspect_env.core.task import CTRL_RATES_HZ, TASK, TaskSpec
 from inspect_env.perception.estimator import PerceptionConfig
 from inspect_env.scene.operators import OperatorConfig
+from inspect_env.scene.part import PART_NORMALS, PART_UNITS
 from inspect_env.scene.surfaces import SURFACE_KINDS, SURFACE_REGISTRY
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.sensing.raycast import RAYCAST_METHODS
@@ -298,15 +299,38 @@ class EnvConfig:
     # as in the image-free env: no render at all)
     depth_obs_source: str = "render"
     # --- a part given as a mesh file (issue 23; inspect_env.scene.part, part_start) ----------
-    # Mesh files (STL, OBJ, PLY), one drawn per episode instead of surface_kinds; () for none.
-    part: tuple[str, ...] = ()
-    part_units: str = "m"  # the files' units: m, mm or in
-    part_scale: float = 1.0  # times the units
-    part_normals: str = "auto"  # truth normals: auto (smooth, sharp at creases), smooth, faceted
-    part_yaw_deg: tuple[float, float] = (-180.0, 180.0)  # about the world vertical
-    part_tilt_deg: tuple[float, float] = (0.0, 10.0)  # away from the file's +z up
-    part_jitter_m: float = 0.05  # of the part's centre in x, y
-    part_scan_margin_m: float = 0.0  # room around a start the optical axis must find on the part
+    # Declared options (their flags: inspect_env.scene.part_cli); part is normalised to a
+    # tuple of path strings and checked in _check_part_options.
+    part: tuple[str, ...] = option(
+        (), help="mesh files (STL, OBJ, PLY), one drawn per episode instead of surface_kinds",
+    )  # fmt: skip
+    part_units: str = option(
+        "m", help="units of the part files' coordinates (CAD exports are often mm)",
+        choices=tuple(PART_UNITS),
+    )  # fmt: skip
+    part_scale: float = option(
+        1.0, help="scale the part by this on top of its units", low=0.0, low_open=True,
+        high=math.inf,
+    )  # fmt: skip
+    part_normals: str = option(
+        "auto", help="truth normals: auto (smooth, sharp at creases), smooth or faceted",
+        choices=PART_NORMALS,
+    )  # fmt: skip
+    part_yaw_deg: tuple[float, float] = option(
+        (-180.0, 180.0), help="part yaw about the world vertical", units="deg", low=-360.0,
+        high=360.0, pair=True,
+    )  # fmt: skip
+    part_tilt_deg: tuple[float, float] = option(
+        (0.0, 10.0), help="part tilt away from the file's +z up", units="deg", low=0.0,
+        high=90.0, pair=True,
+    )  # fmt: skip
+    part_jitter_m: float = option(
+        0.05, help="jitter of the part's centre in x, y", units="m", low=0.0, high=0.3
+    )
+    part_scan_margin_m: float = option(
+        0.0, help="part around a start that the optical axis must find", units="m", low=0.0,
+        high=0.5,
+    )  # fmt: skip
 
     # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the
@@ -389,11 +413,10 @@ class EnvConfig:
 
 
 def _check_part_options(cfg: EnvConfig) -> None:
-    """Normalise ``part`` to a tuple of path strings and check the part options' ranges (the
-    files themselves are read by the env: ``inspect_env.scene.part.load_part``)."""
+    """Normalise ``part`` to a tuple of path strings (one file may be given bare); the other
+    part options' ranges are declared (``check_options``); the files themselves are read by
+    the env (``inspect_env.scene.part.load_part``)."""
     from pathlib import Path
-
-    from inspect_env.scene.part import PART_NORMALS, PART_UNITS
 
     part = cfg.part
     if isinstance(part, str | Path):
@@ -403,24 +426,6 @@ def _check_part_options(cfg: EnvConfig) -> None:
         f"part must be a mesh file or a list of them, got {cfg.part!r}",
     )
     object.__setattr__(cfg, "part", tuple(str(p) for p in part))
-    require(cfg.part_units in PART_UNITS, f"part_units must be one of {tuple(PART_UNITS)}")
-    require(
-        isinstance(cfg.part_scale, int | float) and math.isfinite(cfg.part_scale)
-        and cfg.part_scale > 0,
-        f"part_scale must be a number > 0, got {cfg.part_scale!r}",
-    )  # fmt: skip
-    require(cfg.part_normals in PART_NORMALS, f"part_normals must be one of {PART_NORMALS}")
-    for name, low, high in (("part_yaw_deg", -360.0, 360.0), ("part_tilt_deg", 0.0, 90.0)):
-        value = getattr(cfg, name)
-        ok = (
-            isinstance(value, tuple | list) and len(value) == 2
-            and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
-            and low <= value[0] <= value[1] <= high
-        )  # fmt: skip
-        require(ok, f"{name} must be a (low, high) pair with {low} <= low <= high <= {high}, "
-                    f"got {value!r}")  # fmt: skip
-    require(0 <= cfg.part_jitter_m <= 0.3, "part_jitter_m must lie in [0, 0.3] m")
-    require(0 <= cfg.part_scan_margin_m <= 0.5, "part_scan_margin_m must lie in [0, 0.5] m")
 
 
 def _groups_built(kwargs: Mapping[str, Any]) -> dict[str, Any]:

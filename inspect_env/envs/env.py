@@ -63,14 +63,14 @@ from inspect_env.scene.episode import Episode, sample_episode
 from inspect_env.scene.operators import Operator
 from inspect_env.scene.part import load_part
 from inspect_env.scene.part_contact import ArmClearance
-from inspect_env.scene.part_start import PartStartSampler, Rejection, describe
+from inspect_env.scene.part_start import PartStartSampler, Rejection, aligned_pose, describe
 from inspect_env.scene.part_surface import PartKind, register_part
 from inspect_env.scene.surfaces import height_field
 from inspect_env.scene.truth import AxisTruth, axis_truth
 from inspect_env.sensing.sim_d405 import Frame, SimD405
 
 MAX_RESET_TRIES = 30
-MAX_PART_DRAWS = 1000  # start draws on a part before the reset gives up (most are cheap)
+MAX_PART_DRAWS = 4000  # start draws on a part before the reset gives up (most are cheap)
 
 
 def _load_parts(cfg: EnvConfig) -> list[PartKind]:
@@ -339,6 +339,15 @@ class InspectSurfaceEnv(gym.Env):
             return Rejection.IK
         if self._near_singular(q):
             return Rejection.SINGULAR
+        if self._active_part is not None:  # on a part: also where the law takes the camera
+            R_al, p_al = aligned_pose(
+                ep.R_world_cam, ep.normal_world, ep.anchor_world, self.cfg.standoff_m
+            )
+            q_al, ok = solve_ik(self.model, idx, idx.site_camera, R_al, p_al, q)
+            if not ok:
+                return Rejection.IK
+            if self._near_singular(q_al):
+                return Rejection.SINGULAR
         self.sim.reset_to(q)  # resets data (mocap included): place the surface after it
         place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
         mujoco.mj_forward(self.model, self.data)

@@ -15,12 +15,15 @@ from types import MappingProxyType
 from typing import Any
 
 from inspect_env.core.errors import ConfigError
-from inspect_env.scene.part import PART_UNITS, load_part, shipped_parts
+from inspect_env.scene.part import load_part, shipped_parts
 from inspect_env.scene.scenarios import Scenario
 
 
 def add_part_arguments(p: argparse.ArgumentParser) -> None:
-    """The three part flags (env options ``part``, ``part_units``, ``part_scale``)."""
+    """The three part flags (env options ``part``, ``part_units``, ``part_scale``: their help,
+    choices and ranges are ``EnvConfig``'s declarations, ``add_env_option``)."""
+    from inspect_env.envs.cli_options import add_env_option
+
     p.add_argument(
         "--part",
         action="append",
@@ -31,19 +34,8 @@ def add_part_arguments(p: argparse.ArgumentParser) -> None:
         "it: on the shipped parts, models/parts/); it replaces the surface of any other "
         "scenario run",
     )
-    p.add_argument(
-        "--part-units",
-        choices=tuple(PART_UNITS),
-        default="m",
-        help="units of the part files' coordinates (default m; CAD exports are often mm)",
-    )
-    p.add_argument(
-        "--part-scale",
-        type=float,
-        default=1.0,
-        metavar="S",
-        help="scale the part by S on top of its units (default 1)",
-    )
+    add_env_option(p, "part_units")
+    add_env_option(p, "part_scale")
 
 
 def part_overrides(

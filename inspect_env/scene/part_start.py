@@ -25,11 +25,21 @@ the anchor (room for a scanning operator); ``feature`` the aligned ROI holds a f
 than the estimator can follow: a ray's hit normal turns from the anchor's by more than a
 sphere of the perception's ``min_radius_m`` (4 cm) would at that distance, + 2 deg (a weld
 toe, a machined edge: there the normal at the axis is not what a ROI of 5 cm measures);
-``unmeasurable`` the estimator itself, on the noise-free ROI ray-cast from the aligned pose,
-finds no surface or misses the truth normal by more than 1 deg (the convergence band): a
-coarse tessellation whose facets the ROI averages (a 900-triangle scan), or a curvature the
-local fit refuses; then in the env ``ik`` no joint solution,
-``singular`` a start where the servo already slows down, ``contact`` the arm touches the part.
+``unmeasurable`` the estimator itself cannot measure the start: on the noise-free ROI
+ray-cast from the aligned pose it finds no surface or misses the truth normal by more than
+``UNMEASURABLE_DEG`` (0.5 deg, half the 1 deg success band, the other half left to the depth
+noise, the systematic depth error and the 0.3 deg mount error: a coarse tessellation whose
+facets the ROI averages sets the final error there, seen within 0.2 deg on the duck, a
+curvature the local fit refuses); on the noise-free ROI from the tilted start pose it finds
+no surface (the law has nothing to act on: a tilted view whose larger footprint takes in a
+tooth flank); or, with the episode's own depth error model (drawn in 5, its per-episode
+systematic term left out), it finds the surface in fewer than ``NOISY_VALID_MIN`` of
+``NOISY_FRAMES`` frames at the start or at the aligned pose (a patch so curved that the
+D405's noise leaves the fit's normal too uncertain: the law would stall there); then in
+the env ``ik`` no joint solution at the start or at the aligned pose (:func:`aligned_pose`:
+where the law takes the camera), ``singular`` the start or the aligned pose where the servo
+already slows down (a part's far side that the arm reaches only stretched out: the law would
+stop at the singularity short of aligned), ``contact`` the arm touches the part.
 """
 
 from __future__ import annotations
@@ -56,6 +66,7 @@ from inspect_env.scene.episode import (
 )
 from inspect_env.scene.part_surface import PartKind
 from inspect_env.scene.surfaces import Surface
+from inspect_env.sensing.depth_noise import DepthNoiseConfig, apply_depth_noise
 from inspect_env.sensing.raycast import RoiRaycaster
 
 F = NDArray[np.float64]
@@ -63,8 +74,11 @@ FACING_MIN_Z = -math.sin(math.radians(30.0))
 WORKSPACE_MARGIN_M = 0.05
 TABLE_CLEARANCE_M = 0.05
 ROI_GRID = 5
-UNMEASURABLE_DEG = 1.0  # the convergence band: a start the estimator misses by more is refused
+UNMEASURABLE_DEG = 0.5  # half the 1 deg success band: the rest is noise, systematic, mount error
 SCAN_DIRECTIONS = 8
+NOISY_FRAMES = 3  # noisy frames the estimator must mostly measure, at the start and aligned
+NOISY_VALID_MIN = 2
+NOISY_SEED = 0  # the measurability test's own generator: the env's draws stay untouched
 
 
 class Rejection(enum.StrEnum):
@@ -100,8 +114,15 @@ def _roi_rays_cam(intrinsics: Intrinsics, perception: PerceptionConfig) -> F:
     return rays / np.linalg.norm(rays, axis=1, keepdims=True)
 
 
-def _aligned(normal: F, anchor: F, standoff: float) -> tuple[F, F]:
-    return camera_start(normal, anchor, 0.0, 0.0, 0.0, standoff)
+def aligned_pose(R_wc: F, normal: F, anchor: F, standoff: float) -> tuple[F, F]:
+    """Where the law takes a start camera ``R_wc``: turned by the smallest rotation that puts
+    its optical axis on ``-normal`` (so its roll about the axis is kept), at ``standoff``
+    along ``normal`` from ``anchor`` [world frame]."""
+    z, target = R_wc[:, 2], -np.asarray(normal, float)
+    axis = np.cross(z, target)
+    s, c = float(np.linalg.norm(axis)), float(np.dot(z, target))
+    R = R_wc if s < 1e-12 else rotvec_to_matrix(axis / s * math.atan2(s, c)) @ R_wc
+    return R, np.asarray(anchor, float) + standoff * np.asarray(normal, float)
 
 
 class PartStartSampler:
@@ -141,7 +162,7 @@ class PartStartSampler:
             normal, anchor, math.radians(error_deg), azimuth, roll, self.cfg.standoff_m
         )
         rest = sensor_and_servo_draws(self.cfg, rng)
-        reason = self._refusal(kind, R_wp, p_wp, anchor, normal, R_wc, p_wc)
+        reason = self._refusal(kind, R_wp, p_wp, anchor, normal, R_wc, p_wc, rest[0])
         if reason is not None:
             rejections[reason] += 1
             return None
@@ -185,11 +206,19 @@ class PartStartSampler:
         return inside and p_world[2] >= TABLE_TOP_Z_M + TABLE_CLEARANCE_M
 
     def _refusal(
-        self, kind: PartKind, R_wp: F, p_wp: F, anchor: F, normal: F, R_wc: F, p_wc: F
+        self,
+        kind: PartKind,
+        R_wp: F,
+        p_wp: F,
+        anchor: F,
+        normal: F,
+        R_wc: F,
+        p_wc: F,
+        noise: DepthNoiseConfig,
     ) -> Rejection | None:
         if normal[2] < FACING_MIN_Z:
             return Rejection.FACING
-        R_al, p_al = _aligned(normal, anchor, self.cfg.standoff_m)
+        R_al, p_al = aligned_pose(R_wc, normal, anchor, self.cfg.standoff_m)
         if not (self._in_box(p_wc) and self._in_box(p_al)):
             return Rejection.WORKSPACE
         to_local = lambda v: v @ R_wp  # noqa: E731  (row vectors: R_wp.T @ v)
@@ -209,26 +238,57 @@ class PartStartSampler:
             return Rejection.FEATURE
         if self.cfg.part_scan_margin_m > 0 and not self._scan_room(kind, R_wp, p_wp, R_al, p_al):
             return Rejection.EDGE
-        if self._unmeasurable(kind, R_wp, p_wp, R_al, p_al, normal):
+        if self._unmeasurable(kind, R_wp, p_wp, (R_wc, p_wc), (R_al, p_al), normal, noise):
             return Rejection.UNMEASURABLE
         return None
 
-    def _unmeasurable(self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F, normal: F) -> bool:
-        """The estimator, aligned and without noise, misses the truth at the axis by more than
-        ``UNMEASURABLE_DEG`` or finds no surface: where a coarse tessellation's facets or a
-        curvature under the estimator's limit make the normal at the axis something the ROI
-        does not measure."""
-        dirs = (self._roi.rays_cam @ R_al.T) @ R_wp
-        origins = np.broadcast_to((p_al - p_wp) @ R_wp, dirs.shape)
+    def _roi_depth(self, kind: PartKind, R_wp: F, p_wp: F, R: F, p: F) -> NDArray[np.float32]:
+        """The noise-free ROI depth crop [m] of a camera at ``(R, p)`` [world] seeing the part."""
+        dirs = (self._roi.rays_cam @ R.T) @ R_wp
+        origins = np.broadcast_to((p - p_wp) @ R_wp, dirs.shape)
         t, _, _ = kind.geometry.cast(origins, dirs)
-        est = estimate_normal(
-            self._roi.depth_from_distances(t), self._roi.intrinsics, self._roi.perception_config
-        )
+        return self._roi.depth_from_distances(t)
+
+    def _estimate(self, depth: NDArray[np.float32]) -> Any:
+        return estimate_normal(depth, self._roi.intrinsics, self._roi.perception_config)
+
+    def _unmeasurable(
+        self,
+        kind: PartKind,
+        R_wp: F,
+        p_wp: F,
+        start: tuple[F, F],
+        aligned: tuple[F, F],
+        normal: F,
+        noise: DepthNoiseConfig,
+    ) -> bool:
+        """The estimator cannot measure this start (module docstring, ``unmeasurable``):
+        aligned and noise-free it misses the truth at the axis by more than
+        ``UNMEASURABLE_DEG`` or finds no surface; tilted at the start and noise-free it finds
+        none; with the episode's depth noise it finds the surface in fewer than
+        ``NOISY_VALID_MIN`` of ``NOISY_FRAMES`` frames at either pose."""
+        depth_start = self._roi_depth(kind, R_wp, p_wp, *start)
+        depth_al = self._roi_depth(kind, R_wp, p_wp, *aligned)
+        est = self._estimate(depth_al)
         if not est.valid:
             return True
-        n_cam = R_al.T @ normal
+        n_cam = aligned[0].T @ normal
         cos = float(np.clip(np.dot(est.normal, n_cam), -1.0, 1.0))
-        return math.degrees(math.acos(cos)) > UNMEASURABLE_DEG
+        if math.degrees(math.acos(cos)) > UNMEASURABLE_DEG:
+            return True
+        if not self._estimate(depth_start).valid:
+            return True
+        rng = np.random.default_rng(NOISY_SEED)
+        intr = self._roi.intrinsics
+        for depth in (depth_start, depth_al):
+            valid = 0
+            for k in range(NOISY_FRAMES):
+                valid += self._estimate(apply_depth_noise(depth, intr, noise, rng)).valid
+                if valid >= NOISY_VALID_MIN or valid + NOISY_FRAMES - 1 - k < NOISY_VALID_MIN:
+                    break
+            if valid < NOISY_VALID_MIN:
+                return True
+        return False
 
     def _sharp(self, normals: F, hits: F, anchor: F, n_anchor: F) -> bool:
         """A ROI hit whose normal turns from the anchor's more than a sphere of the estimator's
