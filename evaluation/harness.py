@@ -68,8 +68,8 @@ from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 # a part episode's reset info kept in its record: the part (path, sha256, units, scale), its
-# pose in the world and the start draws refused by reason
-PART_INFO_KEYS = ("part", "T_world_part", "start_rejections")
+# pose in the world, the start draws refused by reason and (part-scan) the operator's speed
+PART_INFO_KEYS = ("part", "T_world_part", "start_rejections", "operator_speed_mps")
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
 
 

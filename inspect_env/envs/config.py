@@ -331,6 +331,11 @@ class EnvConfig:
         0.0, help="part around a start that the optical axis must find", units="m", low=0.0,
         high=0.5,
     )  # fmt: skip
+    part_scan_turn_frac: float = option(
+        0.0, help="cap a scanning operator's speed on a part so the normal under the axis turns "
+        "at most this fraction of the law's rotation limit v_max / standoff (0: no cap)",
+        low=0.0, high=1.0,
+    )  # fmt: skip
 
     # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the

@@ -28,6 +28,7 @@ is drawn by ``scene.part_start`` (the reset's info adds ``part``, ``T_world_part
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from dataclasses import replace
 from pathlib import Path
@@ -252,6 +253,8 @@ class InspectSurfaceEnv(gym.Env):
         self.sensor.reset(episode.noise, self.np_random)
         self.sensor.set_height_field(height_field(episode.surface))
         self.operator.reset(self.np_random)
+        if self._active_part is not None and self.cfg.part_scan_turn_frac > 0:
+            self.operator.limit_speed(self._scan_speed_cap(episode))
         self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
         self._prev_action = np.zeros(6)
         self._step_index = 0
@@ -266,6 +269,8 @@ class InspectSurfaceEnv(gym.Env):
         info["initial_error_deg"] = episode.initial_error_deg
         if self._active_part is not None:
             info.update(self._part_info(rejections))
+            if self.cfg.operator.kind != "none":
+                info["operator_speed_mps"] = self.operator.speed_mps
         if self.calibration is not None:  # which calibration this episode ran with
             info["calibration"] = self.calibration.record()
         return self._observation(), info
@@ -292,6 +297,22 @@ class InspectSurfaceEnv(gym.Env):
             f"{describe(rejections)}); scale the part (part_scale), widen part_tilt_deg or "
             "narrow initial_error_deg"
         )
+
+    def _scan_speed_cap(self, ep: Episode) -> float:
+        """The operator's speed [m/s] at which the truth normal under the axis turns at
+        ``part_scan_turn_frac`` of the law's rotation limit (``v_max_mps / standoff_m``), at the
+        fastest turn within the scan's reach of the start (``part_scan_margin_m``, else one
+        leg); inf where the part is flat there (``PartStartSampler.turn_rate``)."""
+        sampler, cfg = self._part_sampler, self.cfg
+        if sampler is None or self._active_part is None:
+            raise ModelError("this episode is not on a part")
+        R_al, p_al = aligned_pose(ep.R_world_cam, ep.normal_world, ep.anchor_world, cfg.standoff_m)
+        reach = cfg.part_scan_margin_m or self.operator.speed_mps * cfg.operator.leg_s
+        rate = sampler.turn_rate(
+            self._active_part, ep.R_world_surface, ep.p_world_surface, R_al, p_al, reach
+        )
+        omega_radps = cfg.v_max_mps / cfg.standoff_m
+        return cfg.part_scan_turn_frac * omega_radps / rate if rate > 0 else math.inf
 
     def _part_hits(self, data: mujoco.MjData, origin: NDArray, dirs: NDArray) -> NDArray:
         """Distances [m] along world rays from ``origin`` to this episode's part (inf: miss)."""

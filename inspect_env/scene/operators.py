@@ -59,6 +59,7 @@ class Operator:
     def reset(self, rng: np.random.Generator) -> None:
         self._rng = rng
         self._t = 0.0
+        self._speed_mps = self.config.speed_mps
         angle = rng.uniform(0.0, 2 * np.pi)
         self._dir = np.array([np.cos(angle), np.sin(angle)])
         self._roll_left = 0.0
@@ -74,11 +75,23 @@ class Operator:
         if cfg.kind == "none":
             return np.zeros(6)
         leg = int(self._t // cfg.leg_s)
-        v_xy = cfg.speed_mps * self._dir * (1.0 if leg % 2 == 0 else -1.0)
+        v_xy = self._speed_mps * self._dir * (1.0 if leg % 2 == 0 else -1.0)
         roll = self._roll(dt_s)
         if cfg.kind == "human":
             v_xy, roll = self._humanise(v_xy, roll, dt_s)
         return np.array([v_xy[0], v_xy[1], 0.0, 0.0, 0.0, roll])
+
+    @property
+    def speed_mps(self) -> float:
+        """This episode's translation speed [m/s]: ``speed_mps``, or less after
+        :meth:`limit_speed`."""
+        return self._speed_mps
+
+    def limit_speed(self, speed_mps: float) -> None:
+        """Cap this episode's translation speed at ``speed_mps`` [m/s] (until the next reset):
+        a part scan slows down where the part curves (``scene.part_start``, ``scan_speed``)."""
+        require(speed_mps >= 0, f"speed cap must be >= 0 m/s, got {speed_mps}")
+        self._speed_mps = min(self._speed_mps, float(speed_mps))  # inf: no cap
 
     def _roll(self, dt_s: float) -> float:
         cfg = self.config

@@ -28,7 +28,10 @@ part-scan    a scanning operator (0.02 m/s, 1.5 s legs: a 3 cm raster) over your
 The part scenarios run on ``--part FILE`` (``needs_part``; without it, on the parts shipped in
 ``models/parts/``); the raster of part-scan is shorter than scan's 8 cm so that it stays on
 parts 7-30 cm across (a blade's chord), and its starts keep 3 cm of part around them in every
-direction (``part_scan_margin_m``; the operator's direction is drawn after the start).
+direction (``part_scan_margin_m``; the operator's direction is drawn after the start). Its
+operator slows where the part curves (``part_scan_turn_frac``): at most 0.02 m/s, and no faster
+than makes the normal under the axis turn at 0.8 of the law's rotation limit v_max / standoff
+at the sharpest turn within 3 cm of the start (v <= 0.8 x 0.33 rad/s / turn rate [rad/m]).
 
 Episode counts: the paper-* and human-30 scenes are one flat plane with one start angle; the
 seed changes only the tilt axis azimuth and the camera's error draws, so a few episodes show
@@ -114,6 +117,9 @@ CURVED_KINDS = ("cyl_convex", "cyl_concave", "sphere", "freeform")
 RADIUS_KINDS = ("cyl_convex", "cyl_concave", "sphere")
 SWEEP_RADII_M = (0.05, 0.1, 0.2, 0.5)
 PART_SCAN_LEG_M = 0.03  # part-scan's raster leg (0.02 m/s for 1.5 s), kept on the part
+# part-scan's operator slows where the part curves: the normal under the axis turns at most
+# 0.8 of the law's rotation limit v_max / standoff (0.33 rad/s), 20 % left for the law's lag
+PART_SCAN_TURN_FRAC = 0.8
 SWEEP_SPEEDS_MPS = {"scan": 0.02, "scan-slow": 0.01, "scan-fast": 0.05}
 
 
@@ -164,6 +170,7 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
     "part-scan": Scenario(
         "part-scan", "scanning operator (0.02 m/s, 3 cm raster) over your part, 5-20 deg start",
         "randomised", _frozen(initial_error_deg=(5.0, 20.0), part_scan_margin_m=PART_SCAN_LEG_M,
+                              part_scan_turn_frac=PART_SCAN_TURN_FRAC,
                               operator=_frozen(kind="scan", speed_mps=0.02, leg_s=1.5)),
         _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True,
         coverage_incidence_deg=30.0),
