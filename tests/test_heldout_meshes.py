@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 from heldout_meshes import HELDOUT, heldout_mesh, read_mesh
@@ -47,9 +49,8 @@ def test_ring_gear_scanned_from_above_is_mostly_covered_but_not_its_tooth_flanks
 def test_the_controller_aligns_on_a_heldout_part(name):
     """The whole path on a mesh nobody here made, in its file units at the scale a user would
     pick: load, place, start pose, ray-cast perception, truth on the triangles, the paper's law,
-    seeds 0-5 for 15 s. A regression guard at today's level, below the issue's 90 %: seen 5/6
-    (pinion: seed 0 starts where the tilted ROI loses the part) and 4/6 (duck: two starts on
-    its neck stall at 5 and 12 deg), docs/parts.md."""
+    seeds 0-5 for 15 s. A regression guard at the issue's level (90 %: every one of six, and a
+    median final error of 0.4 deg); docs/parts.md has the 12-episode figures."""
     import gymnasium as gym
 
     import inspect_env  # noqa: F401  (registers the ids)
@@ -60,7 +61,7 @@ def test_the_controller_aligns_on_a_heldout_part(name):
         "InspectSurfaceLite-v1", part=str(path), part_units=entry.units, part_scale=entry.scale
     )
     policy = AdmittancePolicy.for_env(env)
-    aligned = 0
+    final = []
     for seed in range(6):
         obs, info = env.reset(seed=seed)
         policy.reset()
@@ -69,6 +70,8 @@ def test_the_controller_aligns_on_a_heldout_part(name):
             obs, _, terminated, truncated, info = env.step(policy.act(obs))
             if terminated:
                 break
-        aligned += bool(not terminated and info["error_deg"] <= 1.0)
+        final.append(math.inf if terminated else info["error_deg"])
     env.close()
-    assert aligned >= 4, f"{aligned}/6 aligned within 1 deg"
+    aligned = sum(e <= 1.0 for e in final)
+    assert aligned == 6, f"{aligned}/6 aligned within 1 deg: {np.round(final, 2)}"
+    assert np.median(final) <= 0.4, f"median final error {np.median(final):.2f} deg"
