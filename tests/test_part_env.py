@@ -319,22 +319,26 @@ def test_start_sampler_refuses_a_start_the_noise_leaves_unmeasurable(ball_mm):
 
 
 def test_part_scan_operator_slows_where_the_normal_turns_fast(ball_mm):
-    """turn_rate on the 240 mm ball is its curvature, 1 / 0.12 m; the operator's speed cap
-    (part_scan_turn_frac) is that fraction of v_max / standoff over it, or the set speed."""
-    from inspect_env.scene.part_start import aligned_pose
+    """turn_rate_along on the 240 mm ball is its curvature, 1 / 0.12 m; with
+    part_scan_turn_frac the operator's speed is that fraction of v_max / standoff over it (or
+    the set speed, if lower), at the start and at every step."""
+    from inspect_env.robot.model import site_T_world
 
-    kw = dict(part=str(ball_mm), part_units="mm", part_scan_margin_m=0.03,
-              operator={"kind": "scan", "speed_mps": 0.05})  # fmt: skip
+    kw = dict(part=str(ball_mm), part_units="mm", operator={"kind": "scan", "speed_mps": 0.05})
     env = gym.make("InspectSurfaceLite-v1", part_scan_turn_frac=0.8, **kw).unwrapped
     _, info = env.reset(seed=1)
-    ep, sampler = env.episode, env._part_sampler
-    aligned = aligned_pose(ep.R_world_cam, ep.normal_world, ep.anchor_world, env.cfg.standoff_m)
-    rate = sampler.turn_rate(env._active_part, ep.R_world_surface, ep.p_world_surface,
-                             *aligned, 0.03)  # fmt: skip
-    assert rate == pytest.approx(1 / 0.12, rel=0.02)
-    cap = 0.8 * (env.cfg.v_max_mps / env.cfg.standoff_m) / rate  # 0.032 m/s
-    assert info["operator_speed_mps"] == pytest.approx(min(0.05, cap), rel=1e-9)
-    assert np.linalg.norm(env._operator_cmd[:2]) == pytest.approx(info["operator_speed_mps"])
+    omega = env.cfg.v_max_mps / env.cfg.standoff_m
+    for step in range(3):
+        ep, T = env.episode, site_T_world(env.data, env.sim.idx.site_camera)
+        rate = env._part_sampler.turn_rate_along(
+            env._active_part, ep.R_world_surface, ep.p_world_surface, T[:3, 3], T[:3, 2],
+            T[:3, :2] @ env.operator.direction_cam,
+        )  # fmt: skip
+        assert rate == pytest.approx(1 / 0.12, rel=0.03)
+        if step == 0:
+            assert info["operator_speed_mps"] == pytest.approx(0.8 * omega / rate, rel=1e-9)
+        env.step(np.zeros(6))
+        assert env.operator.speed_mps == pytest.approx(0.8 * omega / rate, rel=0.02)  # 0.032
     env.close()
     env = gym.make("InspectSurfaceLite-v1", **kw).unwrapped  # no cap: the set speed
     assert env.reset(seed=1)[1]["operator_speed_mps"] == 0.05

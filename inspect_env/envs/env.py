@@ -253,15 +253,13 @@ class InspectSurfaceEnv(gym.Env):
         self.sensor.reset(episode.noise, self.np_random)
         self.sensor.set_height_field(height_field(episode.surface))
         self.operator.reset(self.np_random)
-        if self._active_part is not None and self.cfg.part_scan_turn_frac > 0:
-            self.operator.limit_speed(self._scan_speed_cap(episode))
-        self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
         self._prev_action = np.zeros(6)
         self._step_index = 0
         self._lost_s = 0.0
         if self._fusion is not None:
             self._fusion.reset()
         self._read_arm()
+        self._operator_cmd = self._operator_command()
         first = self._perceive()
         n = self.cfg.perception_latency_frames + 1
         self._frames: deque[Frame] = deque([first] * n, maxlen=n)
@@ -298,21 +296,23 @@ class InspectSurfaceEnv(gym.Env):
             "narrow initial_error_deg"
         )
 
-    def _scan_speed_cap(self, ep: Episode) -> float:
-        """The operator's speed [m/s] at which the truth normal under the axis turns at
-        ``part_scan_turn_frac`` of the law's rotation limit (``v_max_mps / standoff_m``), at the
-        fastest turn within the scan's reach of the start (``part_scan_margin_m``, else one
-        leg); inf where the part is flat there (``PartStartSampler.turn_rate``)."""
-        sampler, cfg = self._part_sampler, self.cfg
-        if sampler is None or self._active_part is None:
-            raise ModelError("this episode is not on a part")
-        R_al, p_al = aligned_pose(ep.R_world_cam, ep.normal_world, ep.anchor_world, cfg.standoff_m)
-        reach = cfg.part_scan_margin_m or self.operator.speed_mps * cfg.operator.leg_s
-        rate = sampler.turn_rate(
-            self._active_part, ep.R_world_surface, ep.p_world_surface, R_al, p_al, reach
-        )
-        omega_radps = cfg.v_max_mps / cfg.standoff_m
-        return cfg.part_scan_turn_frac * omega_radps / rate if rate > 0 else math.inf
+    def _operator_command(self) -> NDArray:
+        """The operator's next command; on a part with ``part_scan_turn_frac`` > 0, at the
+        speed that keeps the truth normal under the axis turning at no more than that fraction
+        of the law's rotation limit ``v_max_mps / standoff_m``, where it is now:
+        ``PartStartSampler.turn_rate_along`` the operator's line of travel."""
+        cfg, kind = self.cfg, self._active_part
+        if kind is not None and cfg.part_scan_turn_frac > 0 and self._part_sampler is not None:
+            T = site_T_world(self.data, self.sim.idx.site_camera)
+            ep = self.episode
+            rate = self._part_sampler.turn_rate_along(
+                kind, ep.R_world_surface, ep.p_world_surface, T[:3, 3], T[:3, 2],
+                T[:3, :2] @ self.operator.direction_cam,
+            )  # fmt: skip
+            omega_radps = cfg.v_max_mps / cfg.standoff_m
+            self.operator.cap_speed(cfg.part_scan_turn_frac * omega_radps / rate if rate > 0
+                                    else math.inf)  # fmt: skip
+        return self.operator.command(cfg.ctrl_dt_s)
 
     def _part_hits(self, data: mujoco.MjData, origin: NDArray, dirs: NDArray) -> NDArray:
         """Distances [m] along world rays from ``origin`` to this episode's part (inf: miss)."""
@@ -437,7 +437,7 @@ class InspectSurfaceEnv(gym.Env):
         terms = reward_terms(self._truth(), info, a, self._operator_cmd, self.cfg, terminated)
         reward = weighted_sum(terms, self.cfg.reward)
         info["reward_terms"] = terms
-        self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
+        self._operator_cmd = self._operator_command()
         info["termination_reason"] = reason
         return obs, float(reward), terminated, False, info
 

@@ -83,15 +83,21 @@ class Operator:
 
     @property
     def speed_mps(self) -> float:
-        """This episode's translation speed [m/s]: ``speed_mps``, or less after
-        :meth:`limit_speed`."""
+        """The translation speed of the next command [m/s]: ``speed_mps``, or less under
+        :meth:`cap_speed`."""
         return self._speed_mps
 
-    def limit_speed(self, speed_mps: float) -> None:
-        """Cap this episode's translation speed at ``speed_mps`` [m/s] (until the next reset):
-        a part scan slows down where the part curves (``scene.part_start``, ``scan_speed``)."""
+    @property
+    def direction_cam(self) -> NDArray[np.float64]:
+        """The line of travel in the camera's x, y (unit (2,); a leg runs along it or back)."""
+        return self._dir.copy()
+
+    def cap_speed(self, speed_mps: float) -> None:
+        """Translate at ``min(config speed_mps, speed_mps)`` [m/s] from the next command on
+        (inf: the set speed): a part scan slows where the part curves (``part_scan_turn_frac``,
+        the env)."""
         require(speed_mps >= 0, f"speed cap must be >= 0 m/s, got {speed_mps}")
-        self._speed_mps = min(self._speed_mps, float(speed_mps))  # inf: no cap
+        self._speed_mps = min(self.config.speed_mps, float(speed_mps))
 
     def _roll(self, dt_s: float) -> float:
         cfg = self.config

@@ -78,7 +78,7 @@ UNMEASURABLE_DEG = 0.5  # half the 1 deg success band: the rest is noise, system
 SCAN_DIRECTIONS = 8
 NOISY_FRAMES = 3  # noisy frames the estimator must mostly measure, at the start and aligned
 NOISY_VALID_MIN = 2
-TURN_STEP_M = 0.005  # sample spacing of turn_rate along a scan line
+TURN_STEP_M = 0.005  # how far turn_rate_along moves the axis either way
 NOISY_SEED = 0  # the measurability test's own generator: the env's draws stay untouched
 
 
@@ -301,31 +301,25 @@ class PartStartSampler:
         cos = np.abs(normals @ n_anchor)  # turned to the viewer: the sign is the winding's
         return bool((np.arccos(np.clip(cos, -1.0, 1.0)) > limit).any())
 
-    def turn_rate(
-        self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F, radius_m: float
+    def turn_rate_along(
+        self, kind: PartKind, R_wp: F, p_wp: F, origin: F, axis: F, travel: F
     ) -> float:
-        """The fastest the truth normal turns per metre [rad/m] under an optical axis carried
-        across the part from the aligned pose ``(R_al, p_al)``: along straight lines in
-        ``SCAN_DIRECTIONS`` directions of the image plane, out to ``radius_m``, sampled every
-        ``TURN_STEP_M`` (the angle between neighbouring hits' normals over their distance; pairs
-        with a miss are left out). 0 on a plane."""
-        steps = max(2, math.ceil(radius_m / TURN_STEP_M))
-        r = np.linspace(0.0, radius_m, steps + 1)
-        ang = np.linspace(0.0, 2 * math.pi, SCAN_DIRECTIONS, endpoint=False)
-        across = np.cos(ang)[:, None] * R_al[:, 0] + np.sin(ang)[:, None] * R_al[:, 1]
-        origins = ((p_al + across[:, None, :] * r[None, :, None]).reshape(-1, 3) - p_wp) @ R_wp
-        dirs = np.repeat((R_al[:, 2] @ R_wp)[None], len(origins), axis=0)
+        """How fast the truth normal turns per metre [rad/m] under an optical axis ``axis``
+        from ``origin`` [world] carried along ``travel`` (a world direction across the axis)
+        or back: the larger angle between the normal at the axis and at the axis moved by
+        ``TURN_STEP_M`` either way, over the distance of the hits. 0 when the axis misses."""
+        offsets = np.array([0.0, TURN_STEP_M, -TURN_STEP_M])[:, None] * np.asarray(travel)
+        origins = (origin + offsets - p_wp) @ R_wp
+        dirs = np.repeat((np.asarray(axis) @ R_wp)[None], 3, axis=0)
         t, tri, bary = kind.geometry.cast(origins, dirs)
         hit = np.isfinite(t)
-        normals = np.zeros_like(origins)
-        normals[hit] = kind.geometry.normal_at(tri[hit], bary[hit])
-        points = (origins + np.where(hit, t, 0.0)[:, None] * dirs).reshape(SCAN_DIRECTIONS, -1, 3)
-        normals, hit = normals.reshape(points.shape), hit.reshape(SCAN_DIRECTIONS, -1)
-        both = hit[:, 1:] & hit[:, :-1]
-        cos = np.abs(np.sum(normals[:, 1:] * normals[:, :-1], axis=-1))  # seen from one side
-        dist = np.linalg.norm(points[:, 1:] - points[:, :-1], axis=-1)
-        rate = np.arccos(np.clip(cos, -1.0, 1.0)) / np.maximum(dist, 1e-9)
-        return float(rate[both].max()) if both.any() else 0.0
+        if not hit[0] or not hit[1:].any():
+            return 0.0
+        normals = kind.geometry.normal_at(tri[hit], bary[hit])
+        points = origins[hit] + t[hit, None] * dirs[hit]
+        cos = np.abs(normals[1:] @ normals[0])  # seen from one side
+        dist = np.linalg.norm(points[1:] - points[0], axis=1)
+        return float(np.max(np.arccos(np.clip(cos, -1.0, 1.0)) / np.maximum(dist, 1e-9)))
 
     def _scan_room(self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F) -> bool:
         """The aligned camera's axis meets the part at 8 offsets of ``part_scan_margin_m``."""
