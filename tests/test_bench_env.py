@@ -79,3 +79,19 @@ def test_targets_name_issue_24_bars_per_row():
         ("rtf_core", 15.0, "RTF >= 15")
     ]
     assert bench_env._targets("Lite, surrogate perception") == []
+
+
+def test_part_rows_are_judged_against_the_plane_row_of_the_same_id():
+    """Issue 23's rows: each id's 35k-triangle part row beside its plane row, the part within
+    1.5x of the plane's steps/s."""
+    names = [name for name, _ in bench_env.select_rows(_named_rows(), ["plane", "part 35k"])]
+    assert names == [f"{i}, {s}" for i, _ in bench_env.PART_ROW_IDS
+                     for s in ("plane", "part 35k tri")]  # fmt: skip
+    plane, part = "InspectSurfaceLite-v1, plane", "InspectSurfaceLite-v1, part 35k tri"
+    medians = {plane: {"steps_per_s": 30.0}, part: {"steps_per_s": 20.0}}
+    assert bench_env.part_verdict(part, medians) == "plane / part 1.50x: within 1.5x met"
+    medians[part]["steps_per_s"] = 19.0
+    assert bench_env.part_verdict(part, medians).endswith("NOT met")
+    assert bench_env.part_verdict(plane, medians) == ""
+    assert bench_env.part_verdict(part, {part: medians[part]}) == ""  # no plane row ran
+    assert bench_env._targets(part) == []  # issue 24's targets are not this row's
