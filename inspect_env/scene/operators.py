@@ -8,7 +8,9 @@ it never commands tilt. All randomness comes from the generator passed to ``rese
 - ``none``: always zero.
 - ``scan``: translates along the surface at ``speed_mps`` in a direction drawn per episode,
   reversing every ``leg_s`` seconds (a raster), and now and then (Poisson, ``roll_rate_hz``)
-  rolls about the optical axis at ``roll_speed_radps`` for ``roll_duration_s``.
+  rolls about the optical axis at ``roll_speed_radps`` for ``roll_duration_s``. Its speed can
+  be capped from one command to the next (``cap_speed``: on a part, the env slows it where the
+  part curves, ``part_scan_turn_frac``).
 - ``human``: the scanning pattern seen through a human: speed and direction wander
   (Ornstein-Uhlenbeck, time constant 0.5 s), with pauses (Poisson, mean 0.8 s), a reaction
   delay of 0.25 s and small roll jitter.

@@ -29,9 +29,9 @@ The part scenarios run on ``--part FILE`` (``needs_part``; without it, on the pa
 ``models/parts/``); the raster of part-scan is shorter than scan's 8 cm so that it stays on
 parts 7-30 cm across (a blade's chord), and its starts keep 3 cm of part around them in every
 direction (``part_scan_margin_m``; the operator's direction is drawn after the start). Its
-operator slows where the part curves (``part_scan_turn_frac``): at most 0.02 m/s, and no faster
-than makes the normal under the axis turn at 0.8 of the law's rotation limit v_max / standoff
-at the sharpest turn within 3 cm of the start (v <= 0.8 x 0.33 rad/s / turn rate [rad/m]).
+operator slows where the part curves (``part_scan_turn_frac``): at most 0.02 m/s, and at each
+step no faster than makes the normal under the axis turn at 0.8 of the law's rotation limit
+v_max / standoff where the axis is (v <= 0.8 x 0.33 rad/s / turn rate [rad/m]).
 
 Episode counts: the paper-* and human-30 scenes are one flat plane with one start angle; the
 seed changes only the tilt axis azimuth and the camera's error draws, so a few episodes show
