@@ -53,16 +53,11 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
-from inspect_env.envs.cli_options import add_env_options
+from inspect_env.envs.cli_options import add_env_options, add_part_arguments
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
-from inspect_env.scene.part_cli import (
-    add_part_arguments,
-    check_parts,
-    part_overrides,
-    with_parts,
-)
+from inspect_env.scene.part_cli import check_parts, part_overrides, with_parts
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.raycast import RAYCAST_METHODS
 

@@ -46,10 +46,11 @@ import numpy as np
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs import metrics as M
+from inspect_env.envs.cli_options import add_part_arguments
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
 from inspect_env.evaluation.sweep_store import Appender, open_store
-from inspect_env.scene.part_cli import add_part_arguments, check_parts, part_overrides
+from inspect_env.scene.part_cli import check_parts, part_overrides
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 NOMINAL = "nominal"

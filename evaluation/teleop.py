@@ -38,8 +38,8 @@ import sys
 from pathlib import Path
 
 from inspect_env.core.errors import InspectEnvError
-from inspect_env.envs.cli_options import add_env_options
-from inspect_env.scene.part_cli import add_part_arguments, check_parts, part_overrides
+from inspect_env.envs.cli_options import add_env_options, add_part_arguments
+from inspect_env.scene.part_cli import check_parts, part_overrides
 
 
 # --- CLI ---------------------------------------------------------------------------------------

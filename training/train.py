@@ -61,11 +61,16 @@ from inspect_env.core.extras import require
 from inspect_env.core.provenance import Provenance
 from inspect_env.core.task import TASK
 from inspect_env.envs import metrics as M
-from inspect_env.envs.cli_options import add_env_option, add_env_options, env_overrides
+from inspect_env.envs.cli_options import (
+    add_env_option,
+    add_env_options,
+    add_part_arguments,
+    env_overrides,
+)
 from inspect_env.envs.config import RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.registration import LITE_ENV_ID
-from inspect_env.scene.part_cli import add_part_arguments, part_overrides
+from inspect_env.scene.part_cli import part_overrides
 from inspect_env.training.policies import (
     LoadedModel,
     ModelPolicy,

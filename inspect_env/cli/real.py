@@ -36,9 +36,9 @@ from typing import TYPE_CHECKING, Any
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.task import TASK
+from inspect_env.envs.cli_options import add_part_arguments
 from inspect_env.real.outcome import EXIT_REFUSED, BridgeResult
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
-from inspect_env.scene.part_cli import add_part_arguments
 
 if TYPE_CHECKING:
     from inspect_env.real.bridge import Bridge

@@ -109,3 +109,20 @@ def env_overrides(args: argparse.Namespace, *names: str) -> dict[str, Any]:
         value = getattr(args, dest_of(name))
         out[name] = tuple(value) if isinstance(value, list) else value
     return out
+
+
+def add_part_arguments(p: argparse.ArgumentParser) -> None:
+    """The three part flags (env options ``part``, ``part_units``, ``part_scale``: their help,
+    choices and ranges are ``EnvConfig``'s declarations, ``add_env_option``)."""
+    p.add_argument(
+        "--part",
+        action="append",
+        default=None,
+        metavar="FILE",
+        help="inspect your own part: a mesh file (STL binary or ASCII, OBJ, PLY); give it more "
+        "than once to draw one per episode. The part and part-scan scenarios run on it (without "
+        "it: on the shipped parts, models/parts/); it replaces the surface of any other "
+        "scenario run",
+    )
+    add_env_option(p, "part_units")
+    add_env_option(p, "part_scale")

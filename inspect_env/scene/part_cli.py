@@ -1,5 +1,6 @@
-"""``--part FILE`` (repeatable), ``--part-units``, ``--part-scale``: the commands that run
-episodes put the user's part into their env options here, one way for all of them.
+"""The part flags' values (``--part FILE``, repeatable, ``--part-units``, ``--part-scale``:
+``inspect_env.envs.cli_options.add_part_arguments``) into the env options of the commands that
+run episodes, one way for all of them.
 
 A part given replaces the surface of every scenario run; without one, the ``part`` scenarios
 run on the parts shipped in ``models/parts/`` (``models/generate_parts.py``).
@@ -17,25 +18,6 @@ from typing import Any
 from inspect_env.core.errors import ConfigError
 from inspect_env.scene.part import load_part, shipped_parts
 from inspect_env.scene.scenarios import Scenario
-
-
-def add_part_arguments(p: argparse.ArgumentParser) -> None:
-    """The three part flags (env options ``part``, ``part_units``, ``part_scale``: their help,
-    choices and ranges are ``EnvConfig``'s declarations, ``add_env_option``)."""
-    from inspect_env.envs.cli_options import add_env_option
-
-    p.add_argument(
-        "--part",
-        action="append",
-        default=None,
-        metavar="FILE",
-        help="inspect your own part: a mesh file (STL binary or ASCII, OBJ, PLY); give it more "
-        "than once to draw one per episode. The part and part-scan scenarios run on it (without "
-        "it: on the shipped parts, models/parts/); it replaces the surface of any other "
-        "scenario run",
-    )
-    add_env_option(p, "part_units")
-    add_env_option(p, "part_scale")
 
 
 def part_overrides(
