@@ -299,7 +299,7 @@ class EnvConfig:
     # as in the image-free env: no render at all)
     depth_obs_source: str = "render"
     # --- a part given as a mesh file (issue 23; inspect_env.scene.part, part_start) ----------
-    # Declared options (their flags: inspect_env.scene.part_cli); part is normalised to a
+    # Declared options (their flags: cli_options.add_part_arguments); part is normalised to a
     # tuple of path strings and checked in _check_part_options.
     part: tuple[str, ...] = option(
         (), help="mesh files (STL, OBJ, PLY), one drawn per episode instead of surface_kinds",
