@@ -53,23 +53,18 @@ from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
 from inspect_env.envs.calibration_file import resolve_calibration
-from inspect_env.envs.cli_options import add_env_options
+from inspect_env.envs.cli_options import add_env_options, add_part_arguments
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
-from inspect_env.scene.part_cli import (
-    add_part_arguments,
-    check_parts,
-    part_overrides,
-    with_parts,
-)
+from inspect_env.scene.part_cli import check_parts, part_overrides, with_parts
 from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, Scenario, get_scenario
 from inspect_env.sensing.raycast import RAYCAST_METHODS
 
 EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 1, 2, 130, 143
 # a part episode's reset info kept in its record: the part (path, sha256, units, scale), its
-# pose in the world and the start draws refused by reason
-PART_INFO_KEYS = ("part", "T_world_part", "start_rejections")
+# pose in the world, the start draws refused by reason and (part-scan) the operator's speed
+PART_INFO_KEYS = ("part", "T_world_part", "start_rejections", "operator_speed_mps")
 SEED_MAX = 2**32 - 1  # numpy's SeedSequence takes 0 .. 2**32 - 1 through gymnasium
 
 

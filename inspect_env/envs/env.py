@@ -28,6 +28,7 @@ is drawn by ``scene.part_start`` (the reset's info adds ``part``, ``T_world_part
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from dataclasses import replace
 from pathlib import Path
@@ -63,14 +64,14 @@ from inspect_env.scene.episode import Episode, sample_episode
 from inspect_env.scene.operators import Operator
 from inspect_env.scene.part import load_part
 from inspect_env.scene.part_contact import ArmClearance
-from inspect_env.scene.part_start import PartStartSampler, Rejection, describe
+from inspect_env.scene.part_start import PartStartSampler, Rejection, aligned_pose, describe
 from inspect_env.scene.part_surface import PartKind, register_part
 from inspect_env.scene.surfaces import height_field
 from inspect_env.scene.truth import AxisTruth, axis_truth
 from inspect_env.sensing.sim_d405 import Frame, SimD405
 
 MAX_RESET_TRIES = 30
-MAX_PART_DRAWS = 1000  # start draws on a part before the reset gives up (most are cheap)
+MAX_PART_DRAWS = 4000  # start draws on a part before the reset gives up (most are cheap)
 
 
 def _load_parts(cfg: EnvConfig) -> list[PartKind]:
@@ -252,13 +253,13 @@ class InspectSurfaceEnv(gym.Env):
         self.sensor.reset(episode.noise, self.np_random)
         self.sensor.set_height_field(height_field(episode.surface))
         self.operator.reset(self.np_random)
-        self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
         self._prev_action = np.zeros(6)
         self._step_index = 0
         self._lost_s = 0.0
         if self._fusion is not None:
             self._fusion.reset()
         self._read_arm()
+        self._operator_cmd = self._operator_command()
         first = self._perceive()
         n = self.cfg.perception_latency_frames + 1
         self._frames: deque[Frame] = deque([first] * n, maxlen=n)
@@ -266,6 +267,8 @@ class InspectSurfaceEnv(gym.Env):
         info["initial_error_deg"] = episode.initial_error_deg
         if self._active_part is not None:
             info.update(self._part_info(rejections))
+            if self.cfg.operator.kind != "none":
+                info["operator_speed_mps"] = self.operator.speed_mps
         if self.calibration is not None:  # which calibration this episode ran with
             info["calibration"] = self.calibration.record()
         return self._observation(), info
@@ -292,6 +295,24 @@ class InspectSurfaceEnv(gym.Env):
             f"{describe(rejections)}); scale the part (part_scale), widen part_tilt_deg or "
             "narrow initial_error_deg"
         )
+
+    def _operator_command(self) -> NDArray:
+        """The operator's next command; on a part with ``part_scan_turn_frac`` > 0, at the
+        speed that keeps the truth normal under the axis turning at no more than that fraction
+        of the law's rotation limit ``v_max_mps / standoff_m``, where it is now:
+        ``PartStartSampler.turn_rate_along`` the operator's line of travel."""
+        cfg, kind = self.cfg, self._active_part
+        if kind is not None and cfg.part_scan_turn_frac > 0 and self._part_sampler is not None:
+            T = site_T_world(self.data, self.sim.idx.site_camera)
+            ep = self.episode
+            rate = self._part_sampler.turn_rate_along(
+                kind, ep.R_world_surface, ep.p_world_surface, T[:3, 3], T[:3, 2],
+                T[:3, :2] @ self.operator.direction_cam,
+            )  # fmt: skip
+            omega_radps = cfg.v_max_mps / cfg.standoff_m
+            self.operator.cap_speed(cfg.part_scan_turn_frac * omega_radps / rate if rate > 0
+                                    else math.inf)  # fmt: skip
+        return self.operator.command(cfg.ctrl_dt_s)
 
     def _part_hits(self, data: mujoco.MjData, origin: NDArray, dirs: NDArray) -> NDArray:
         """Distances [m] along world rays from ``origin`` to this episode's part (inf: miss)."""
@@ -339,6 +360,15 @@ class InspectSurfaceEnv(gym.Env):
             return Rejection.IK
         if self._near_singular(q):
             return Rejection.SINGULAR
+        if self._active_part is not None:  # on a part: also where the law takes the camera
+            R_al, p_al = aligned_pose(
+                ep.R_world_cam, ep.normal_world, ep.anchor_world, self.cfg.standoff_m
+            )
+            q_al, ok = solve_ik(self.model, idx, idx.site_camera, R_al, p_al, q)
+            if not ok:
+                return Rejection.IK
+            if self._near_singular(q_al):
+                return Rejection.SINGULAR
         self.sim.reset_to(q)  # resets data (mocap included): place the surface after it
         place_surface(self.data, self.scene, ep.R_world_surface, ep.p_world_surface)
         mujoco.mj_forward(self.model, self.data)
@@ -407,7 +437,7 @@ class InspectSurfaceEnv(gym.Env):
         terms = reward_terms(self._truth(), info, a, self._operator_cmd, self.cfg, terminated)
         reward = weighted_sum(terms, self.cfg.reward)
         info["reward_terms"] = terms
-        self._operator_cmd = self.operator.command(self.cfg.ctrl_dt_s)
+        self._operator_cmd = self._operator_command()
         info["termination_reason"] = reason
         return obs, float(reward), terminated, False, info
 

@@ -8,7 +8,9 @@ it never commands tilt. All randomness comes from the generator passed to ``rese
 - ``none``: always zero.
 - ``scan``: translates along the surface at ``speed_mps`` in a direction drawn per episode,
   reversing every ``leg_s`` seconds (a raster), and now and then (Poisson, ``roll_rate_hz``)
-  rolls about the optical axis at ``roll_speed_radps`` for ``roll_duration_s``.
+  rolls about the optical axis at ``roll_speed_radps`` for ``roll_duration_s``. Its speed can
+  be capped from one command to the next (``cap_speed``: on a part, the env slows it where the
+  part curves, ``part_scan_turn_frac``).
 - ``human``: the scanning pattern seen through a human: speed and direction wander
   (Ornstein-Uhlenbeck, time constant 0.5 s), with pauses (Poisson, mean 0.8 s), a reaction
   delay of 0.25 s and small roll jitter.
@@ -59,6 +61,7 @@ class Operator:
     def reset(self, rng: np.random.Generator) -> None:
         self._rng = rng
         self._t = 0.0
+        self._speed_mps = self.config.speed_mps
         angle = rng.uniform(0.0, 2 * np.pi)
         self._dir = np.array([np.cos(angle), np.sin(angle)])
         self._roll_left = 0.0
@@ -74,11 +77,29 @@ class Operator:
         if cfg.kind == "none":
             return np.zeros(6)
         leg = int(self._t // cfg.leg_s)
-        v_xy = cfg.speed_mps * self._dir * (1.0 if leg % 2 == 0 else -1.0)
+        v_xy = self._speed_mps * self._dir * (1.0 if leg % 2 == 0 else -1.0)
         roll = self._roll(dt_s)
         if cfg.kind == "human":
             v_xy, roll = self._humanise(v_xy, roll, dt_s)
         return np.array([v_xy[0], v_xy[1], 0.0, 0.0, 0.0, roll])
+
+    @property
+    def speed_mps(self) -> float:
+        """The translation speed of the next command [m/s]: ``speed_mps``, or less under
+        :meth:`cap_speed`."""
+        return self._speed_mps
+
+    @property
+    def direction_cam(self) -> NDArray[np.float64]:
+        """The line of travel in the camera's x, y (unit (2,); a leg runs along it or back)."""
+        return self._dir.copy()
+
+    def cap_speed(self, speed_mps: float) -> None:
+        """Translate at ``min(config speed_mps, speed_mps)`` [m/s] from the next command on
+        (inf: the set speed): a part scan slows where the part curves (``part_scan_turn_frac``,
+        the env)."""
+        require(speed_mps >= 0, f"speed cap must be >= 0 m/s, got {speed_mps}")
+        self._speed_mps = min(self.config.speed_mps, float(speed_mps))
 
     def _roll(self, dt_s: float) -> float:
         cfg = self.config

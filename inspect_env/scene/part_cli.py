@@ -1,5 +1,6 @@
-"""``--part FILE`` (repeatable), ``--part-units``, ``--part-scale``: the commands that run
-episodes put the user's part into their env options here, one way for all of them.
+"""The part flags' values (``--part FILE``, repeatable, ``--part-units``, ``--part-scale``:
+``inspect_env.envs.cli_options.add_part_arguments``) into the env options of the commands that
+run episodes, one way for all of them.
 
 A part given replaces the surface of every scenario run; without one, the ``part`` scenarios
 run on the parts shipped in ``models/parts/`` (``models/generate_parts.py``).
@@ -15,35 +16,8 @@ from types import MappingProxyType
 from typing import Any
 
 from inspect_env.core.errors import ConfigError
-from inspect_env.scene.part import PART_UNITS, load_part, shipped_parts
+from inspect_env.scene.part import load_part, shipped_parts
 from inspect_env.scene.scenarios import Scenario
-
-
-def add_part_arguments(p: argparse.ArgumentParser) -> None:
-    """The three part flags (env options ``part``, ``part_units``, ``part_scale``)."""
-    p.add_argument(
-        "--part",
-        action="append",
-        default=None,
-        metavar="FILE",
-        help="inspect your own part: a mesh file (STL binary or ASCII, OBJ, PLY); give it more "
-        "than once to draw one per episode. The part and part-scan scenarios run on it (without "
-        "it: on the shipped parts, models/parts/); it replaces the surface of any other "
-        "scenario run",
-    )
-    p.add_argument(
-        "--part-units",
-        choices=tuple(PART_UNITS),
-        default="m",
-        help="units of the part files' coordinates (default m; CAD exports are often mm)",
-    )
-    p.add_argument(
-        "--part-scale",
-        type=float,
-        default=1.0,
-        metavar="S",
-        help="scale the part by S on top of its units (default 1)",
-    )
 
 
 def part_overrides(
