@@ -228,7 +228,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_part_arguments(p)
     add_scale_out_arguments(p)
+    add_stress_arguments(p)
     return p
+
+
+def add_stress_arguments(p: argparse.ArgumentParser) -> None:
+    """``--stress [AXIS ...]``, ``--stress-levels``, ``--stress-episodes``
+    (:mod:`inspect_env.evaluation.stress`)."""
+    from inspect_env.evaluation.stress import AXES, EPISODES_DEFAULT, LEVELS_DEFAULT
+
+    p.add_argument(
+        "--stress",
+        nargs="*",
+        default=None,
+        metavar="AXIS",
+        help="one-axis sweeps of the sim-to-real gaps for every policy (default: the admittance "
+        "law, admittance-curvature and every models/policies/*.zip that loads), same seeds per "
+        f"level; axes (default all): {', '.join(AXES)}; out: report.md with a table per axis, "
+        "stress_<axis>.png, stress.csv",
+    )
+    p.add_argument(
+        "--stress-levels",
+        type=int,
+        default=LEVELS_DEFAULT,
+        metavar="N",
+        help="levels per axis, from its low to its high end (default %(default)s)",
+    )
+    p.add_argument(
+        "--stress-episodes",
+        type=int,
+        default=EPISODES_DEFAULT,
+        metavar="N",
+        help="episodes per level (default %(default)s)",
+    )
 
 
 def policy_label(spec: str) -> str:
@@ -402,6 +434,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(exc.code or 0)
     from inspect_env.evaluation import parallel
 
+    if args.stress is not None:
+        from inspect_env.evaluation import stress
+
+        return stress.main(args, argv)
     try:
         backend = parallel.make_backend(args.workers, args.ray, args.retries)
         scenarios, policies, out = _validate(args)

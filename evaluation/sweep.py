@@ -140,10 +140,11 @@ def _resolved(job: P.EpisodeJob) -> tuple[Any, Any]:
         env.close()
 
 
-def plan(spec: SweepSpec) -> list[dict[str, Any]]:
+def plan(spec: SweepSpec, with_nominal: bool = True) -> list[dict[str, Any]]:
     """Every setting to run, the nominal one first (``{NOMINAL: True}`` marks it; a swept
-    setting equal to the nominal one is marked instead of adding it). Builds each setting's
-    controller and env so that a bad combination is refused now."""
+    setting equal to the nominal one is marked instead of adding it; ``with_nominal`` False:
+    the swept settings only, none added). Builds each setting's controller and env so that a
+    bad combination is refused now."""
     from inspect_env.scene.scenarios import get_scenario
 
     sc = get_scenario(spec.scenario)
@@ -153,16 +154,16 @@ def plan(spec: SweepSpec) -> list[dict[str, Any]]:
             f"operator_speed_mps has no effect in scenario {spec.scenario!r} (no operator); "
             "use a scenario with one (scan)"
         )
-    nominal = _resolved(job_of(spec, {}))
+    nominal = _resolved(job_of(spec, {})) if with_nominal else None
     marked = False
     for s in settings:
         try:
             same = _resolved(job_of(spec, s)) == nominal
         except InspectEnvError as exc:
             raise ConfigError(f"setting {s}: {exc}") from None
-        if same and not marked:
+        if same and with_nominal and not marked:
             s[NOMINAL] = marked = True
-    return settings if marked else [{NOMINAL: True}, *settings]
+    return settings if marked or not with_nominal else [{NOMINAL: True}, *settings]
 
 
 def nominal_values(spec: SweepSpec, names: list[str]) -> dict[str, Any]:
@@ -207,7 +208,8 @@ def summary_rows(
     membership of the two Pareto fronts (convergence median vs final error median, vs peak
     speed p90)."""
     names = list(dict.fromkeys(k for s in settings for k in params_of(s)))
-    nominal = nominal_values(spec, names)
+    missing = any(n not in s for s in settings for n in names)
+    nominal = nominal_values(spec, names) if missing else {}
     rows = []
     for i, s in enumerate(settings):
         recs = [
@@ -215,7 +217,7 @@ def summary_rows(
         ]
         summary = M.summarise_episodes([{k: _num(v) for k, v in r.items()} for r in recs])
         row: dict[str, Any] = {"setting": i, "nominal": bool(s.get(NOMINAL))}
-        row.update({n: s.get(n, nominal[n]) for n in names})
+        row.update({n: s[n] if n in s else nominal[n] for n in names})
         row["episodes"] = len(recs)
         row["success_rate"] = summary["success_rate"]
         for col, key, stat in STATS:
@@ -269,45 +271,78 @@ def write_tables(out: Path, rows: list[dict]) -> str:
 
 
 # --- running -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SweepGroup:
+    """One sweep of a run of several (``inspect-env eval --stress`` runs one per policy and
+    axis): its spec, its settings (from :func:`plan`) and its folder."""
+
+    spec: SweepSpec
+    settings: list[dict[str, Any]]
+    out: Path
+
+
 def run(
     spec: SweepSpec, settings: list[dict], out: Path, backend: P.Backend
 ) -> tuple[dict[tuple[int, int], dict], list[str]]:
     """Run the episodes not yet in ``out``; returns all finished ones and the failures."""
+    (done, failures), = run_groups([SweepGroup(spec, settings, out)], backend)
+    return done, failures
+
+
+def run_groups(
+    groups: list[SweepGroup], backend: P.Backend
+) -> list[tuple[dict[tuple[int, int], dict], list[str]]]:
+    """Run the episodes not yet in each group's folder, all groups' episodes in one queue
+    (one progress bar, the workers kept busy across groups); per group, all its finished
+    episodes by ``(setting, seed)`` and its failures."""
     from tqdm import tqdm
 
-    done = open_store(out, spec, settings)
-    jobs = [job_of(spec, params_of(s)) for s in settings]
-    todo = [
-        ((i, spec.seed + k), (jobs[i], spec.seed + k))
-        for i in range(len(settings))
-        for k in range(spec.episodes)
-        if (i, spec.seed + k) not in done
-    ]
-    total = len(settings) * spec.episodes
-    print(f"{len(settings)} settings x {spec.episodes} episodes: {total - len(todo)} done, "
-          f"{len(todo)} to run on {backend.describe()}", flush=True)  # fmt: skip
-    failures: list[str] = []
+    dones, todo, stores = [], [], []
+    failures: list[list[str]] = [[] for _ in groups]
+    total = 0
+    for g, group in enumerate(groups):
+        spec, settings = group.spec, group.settings
+        done = open_store(group.out, spec, settings)
+        jobs = [job_of(spec, params_of(s)) for s in settings]
+        todo += [
+            ((g, i, spec.seed + k), (jobs[i], spec.seed + k))
+            for i in range(len(settings))
+            for k in range(spec.episodes)
+            if (i, spec.seed + k) not in done
+        ]
+        dones.append(done)
+        total += len(settings) * spec.episodes
+    what = (
+        f"{len(groups[0].settings)} settings x {groups[0].spec.episodes} episodes"
+        if len(groups) == 1
+        else f"{len(groups)} sweeps, {total} episodes"
+    )
+    print(f"{what}: {total - len(todo)} done, {len(todo)} to run on {backend.describe()}",
+          flush=True)  # fmt: skip
     bar = tqdm(total=total, initial=total - len(todo), unit="ep", file=sys.stderr)
-    store = Appender(out / "episodes.jsonl")
-
-    def on_result(key: tuple[int, int], value: tuple[dict, Any]) -> None:
-        done[key] = value[0]
-        store.add(*key, value[0])
-        bar.update()
-
-    def on_failure(key: tuple[int, int], failure: Any) -> None:
-        failures.append(
-            f"setting {key[0]} {params_of(settings[key[0]])} seed {key[1]}: "
-            f"failed {failure.attempts} times: {failure.error}"
-        )
-        bar.update()
-
     try:
+        stores = [Appender(group.out / "episodes.jsonl") for group in groups]
+
+        def on_result(key: tuple[int, int, int], value: tuple[dict, Any]) -> None:
+            g, i, seed = key
+            dones[g][(i, seed)] = value[0]
+            stores[g].add(i, seed, value[0])
+            bar.update()
+
+        def on_failure(key: tuple[int, int, int], failure: Any) -> None:
+            g, i, seed = key
+            failures[g].append(
+                f"setting {i} {params_of(groups[g].settings[i])} seed {seed}: "
+                f"failed {failure.attempts} times: {failure.error}"
+            )
+            bar.update()
+
         P.run_episodes(backend, todo, on_result, on_failure)
     finally:
         bar.close()
-        store.close()
-    return done, failures
+        for store in stores:
+            store.close()
+    return list(zip(dones, failures, strict=True))
 
 
 # --- CLI ---------------------------------------------------------------------------------------

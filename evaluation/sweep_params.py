@@ -112,6 +112,7 @@ PARAMS: Mapping[str, SweepParam] = MappingProxyType({p.name: p for p in (
     declared("noise", "noise"),
     declared("env", "noise_scale"),
     declared("env", "servo_latency_s", 0.1),
+    declared("env", "servo_gain"),
     declared("env", "mount_error_deg", 5.0),
     declared("env", "perception_latency_frames", 5),
     declared("env", "operator.speed_mps", 0.1, "scenarios with an operator",
