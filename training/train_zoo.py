@@ -30,6 +30,13 @@ file, hyperparameters, the policy interface, seeds, versions, wall time; loadabl
 ``inspect-env eval --policy``), ``best.zip``/``best.json``, ``eval.csv``; and in ``DIR``:
 ``curve.csv`` and ``curve.png``, the learning curves over the seeds
 (:mod:`inspect_env.training.curves`).
+
+``--ray [ADDRESS]`` trains each seed as a Ray task (:func:`train_on_ray`; the cluster and its
+token as ``inspect-env eval --ray``, :mod:`inspect_env.evaluation.ray_backend`): a task trains
+into a temporary folder of its node and returns the seed folder's files, which this process
+writes to ``DIR/seed<S>/``; the curves are then drawn here. A seed's files are the files a local
+run writes, and with the same seed the same model (same parameters on CPU; the json differs in
+its wall time and in the command, which names ``--ray``).
 """
 
 from __future__ import annotations
@@ -51,7 +58,7 @@ from inspect_env.envs.registration import LITE_ENV_ID
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
-EXIT_BAD_INPUT = 2
+EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
 ENV_IDS = (LITE_ENV_ID,)  # image-free: PolicyIO builds a vector observation
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"  # the shipped files
 DEFAULT_CONFIG = "ppo_residual.yml"  # the recommended set-up: PPO residual on the paper's law
@@ -171,6 +178,17 @@ def build_parser() -> argparse.ArgumentParser:
         "inspect-env eval, which uses the pipeline",
     )
     add("--torch-threads", type=int, default=1, help="torch CPU threads")
+    add(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="train each --seed as a Ray task on the cluster at ADDRESS (auto, HOST:PORT, "
+        "ray://HOST:PORT, or local for a private instance; no value: $RAY_ADDRESS or auto); "
+        "each seed's files come back and are written under --out here, as a local run writes "
+        "them; needs pip install 'inspect-env[ray]'",
+    )
     add("--out", type=Path, default=Path("runs/zoo"), help="output folder")
     add("--name", default="policy", help="file name of the saved models, without .zip")
     add(
@@ -387,8 +405,57 @@ def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> 
     return path
 
 
+def train_seed_task(task: tuple[Any, ...]) -> dict[str, bytes]:
+    """One seed of a run where a Ray task runs it: :func:`train_one` into a temporary folder
+    of the task's machine; returns that seed folder's files (path relative to it -> bytes), for
+    the submitting process to write where a local run writes them."""
+    import tempfile
+
+    import torch
+
+    args, hp, raw_hp, argv, seed, baseline = task
+    torch.set_num_threads(args.torch_threads)
+    with tempfile.TemporaryDirectory(prefix="inspect-env-train-") as tmp:
+        here = argparse.Namespace(**{**vars(args), "out": Path(tmp)})
+        folder = train_one(here, hp, raw_hp, argv, seed, baseline).parent
+        return {
+            str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*"))
+            if p.is_file()
+        }
+
+
+def train_on_ray(args, hp, raw_hp, argv, baseline, address: str) -> tuple[list[Path], list[str]]:
+    """Every ``--seed`` as a Ray task (:func:`train_seed_task`, on the cluster ``connect`` has
+    joined); each seed's files are written to ``args.out/seed<S>/`` as it finishes. Returns the
+    seed folders in ``--seed`` order (those that finished) and a line per seed that failed."""
+    from inspect_env.evaluation import ray_backend
+
+    print(f"inspect-env train: {len(args.seed)} seeds as Ray tasks on {address}", flush=True)
+    done: dict[int, Path] = {}
+    failures: list[str] = []
+
+    def on_result(seed: int, files: dict[str, bytes]) -> None:
+        folder = args.out / f"seed{seed}"
+        for rel, data in files.items():
+            (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+            (folder / rel).write_bytes(data)
+        path = folder / f"{args.name}.zip"
+        print(f"saved {path} and {path.with_suffix('.json')}", flush=True)
+        done[seed] = folder
+
+    def on_failure(seed: int, failure: Any) -> None:
+        failures.append(f"seed {seed} failed {failure.attempts} times: {failure.error}")
+
+    tasks = [(seed, (args, hp, raw_hp, argv, seed, baseline)) for seed in args.seed]
+    # a seed that raised or whose worker or node died is tried once more, then reported
+    ray_backend.run_tasks(train_seed_task, tasks, on_result, on_failure, attempts=2)
+    return [done[s] for s in args.seed if s in done], failures
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point; 0 on success, 2 on bad input (nothing trained)."""
+    """Entry point; 0 on success, 2 on bad input (nothing trained), 1 if a seed failed on
+    Ray (the others' files are written)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args, hp = parse_args(argv)
@@ -400,6 +467,16 @@ def main(argv: list[str] | None = None) -> int:
     except (InspectEnvError, TypeError, ValueError) as exc:
         print(f"inspect-env train: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if args.ray is not None:
+        from inspect_env.evaluation import parallel, ray_backend
+
+        try:  # before anything is trained or written
+            address = ray_backend.connect(
+                args.ray, num_cpus=min(len(args.seed), parallel.default_workers())
+            )
+        except InspectEnvError as exc:
+            print(f"inspect-env train: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     import torch
 
     from inspect_env.training.curves import write_curves
@@ -407,7 +484,17 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.torch_threads)
     runs = []
     baseline = baseline_eval(args, hp)
-    for seed in args.seed:
+    if args.ray is not None:
+        try:
+            runs, failures = train_on_ray(args, hp, raw_hp, argv, baseline, address)
+        finally:
+            if address == "local":
+                ray_backend.disconnect()
+        for line in failures:
+            print(f"inspect-env train: error: {line}", file=sys.stderr)
+        if failures:
+            return EXIT_FAILED
+    for seed in args.seed if args.ray is None else ():
         path = train_one(args, hp, raw_hp, argv, seed, baseline)
         print(f"saved {path} and {path.with_suffix('.json')}", flush=True)
         runs.append(path.parent)
