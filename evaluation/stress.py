@@ -269,8 +269,9 @@ def spec_of(args: argparse.Namespace, argv: Sequence[str]) -> StressSpec:
     given = {a.split("=", 1)[0] for a in argv if a.startswith("--")}
     clash = sorted(given & {"--scenario", "--episodes", "--image", "--part", "--overwrite"})
     if clash:
-        raise ConfigError(f"--stress sets each axis's scenario and episodes and runs image-free; "
-                          f"drop {', '.join(clash)} (--stress-episodes N sets the episodes)")  # fmt: skip
+        raise ConfigError(f"--stress sets each axis's scenario and episodes and runs "
+                          f"image-free; drop {', '.join(clash)} (--stress-episodes N sets the "
+                          "episodes)")  # fmt: skip
     if args.estimator != "raw" or args.raycast != "mujoco":
         raise ConfigError("--stress runs the default estimator and ray cast (drop --estimator, "
                           "--raycast)")  # fmt: skip
@@ -312,14 +313,7 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     import sys
 
     from inspect_env.core.provenance import Provenance
-    from inspect_env.evaluation.harness import (
-        EXIT_BAD_INPUT,
-        EXIT_FAILED,
-        EXIT_INTERRUPTED,
-        EXIT_TERMINATED,
-        Terminated,
-        terminate_as_interrupt,
-    )
+    from inspect_env.evaluation.harness import EXIT_BAD_INPUT, EXIT_FAILED, terminate_as_interrupt
 
     try:
         spec = spec_of(args, argv)
@@ -339,21 +333,24 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         results = S.run_groups(groups, backend)
     except KeyboardInterrupt as exc:
-        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
-        print(f"\n{why}: run the same command to resume {out}", file=sys.stderr)
-        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        return S.interrupted(exc, out)
     finally:
         undo()
         P.close_backend(backend)
-    failures = [f"{g.out.relative_to(out)}: {line}"
-                for g, (_, lines) in zip(groups, results, strict=True) for line in lines]  # fmt: skip
+    failures = [
+        f"{g.out.relative_to(out)}: {line}"
+        for g, (_, lines) in zip(groups, results, strict=True)
+        for line in lines
+    ]
     for group, (done, _) in zip(groups, results, strict=True):
         S.finish(group.out, group.spec, group.settings, done, plots=False)
     rows = rows_of(spec, groups, results)
     write_csv(out / "stress.csv", rows)
     figures = [] if args.no_plots else write_figures(out, spec, rows)
     complete = not failures
-    table = write_report(out, spec, rows, figures, failures, prov.as_dict(complete, gl=P.GL_NOT_USED))
+    table = write_report(
+        out, spec, rows, figures, failures, prov.as_dict(complete, gl=P.GL_NOT_USED)
+    )
     print(table)
     for line in failures:
         print(f"inspect-env eval: error: {line}", file=sys.stderr)

@@ -285,7 +285,7 @@ def run(
     spec: SweepSpec, settings: list[dict], out: Path, backend: P.Backend
 ) -> tuple[dict[tuple[int, int], dict], list[str]]:
     """Run the episodes not yet in ``out``; returns all finished ones and the failures."""
-    (done, failures), = run_groups([SweepGroup(spec, settings, out)], backend)
+    ((done, failures),) = run_groups([SweepGroup(spec, settings, out)], backend)
     return done, failures
 
 
@@ -444,11 +444,21 @@ def record_provenance(out: Path, prov: dict) -> list[dict]:
     return runs
 
 
+def interrupted(exc: KeyboardInterrupt, out: Path) -> int:
+    """The line and exit code of a run stopped by Ctrl-C or SIGTERM whose finished episodes
+    are kept in ``out`` for a resume."""
+    from inspect_env.evaluation.harness import Terminated
+
+    why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+    print(f"\n{why}: run the same command to resume {out}", file=sys.stderr)
+    return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``inspect-env sweep``; exit codes as ``inspect-env eval`` (SIGTERM ends
     it like Ctrl-C: the episodes so far are kept for a resume, exit 143)."""
     from inspect_env.core.provenance import Provenance, summary_lines
-    from inspect_env.evaluation.harness import Terminated, terminate_as_interrupt
+    from inspect_env.evaluation.harness import terminate_as_interrupt
 
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
@@ -475,9 +485,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         done, failures = run(spec, settings, out, backend)
     except KeyboardInterrupt as exc:
         record_provenance(out, prov.as_dict(False, gl=gl))
-        why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
-        print(f"\n{why}: run the same command to resume {out}", file=sys.stderr)
-        return EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        return interrupted(exc, out)
     finally:
         undo()
         P.close_backend(backend)
