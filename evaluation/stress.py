@@ -163,7 +163,11 @@ def rows_of(spec: StressSpec, groups: list[S.SweepGroup], results: list[Any]) ->
 
 def _cell(row: dict) -> str:
     conv = row["convergence_median_s"]
-    conv_text = f"{conv:.2f} s" if math.isfinite(conv) else "never"
+    never = row["never_converged"]
+    if not math.isfinite(conv):
+        conv_text = "never converged"
+    else:
+        conv_text = f"{conv:.2f} s" + (f" ({never} never)" if never else "")
     return f"{row['successes']}/{row['episodes']}, {conv_text}"
 
 
@@ -241,7 +245,8 @@ def write_report(out: Path, spec: StressSpec, rows: list[dict], figures: list[Pa
         f"One axis at a time, {spec.levels} levels, {spec.episodes} episodes per level on seeds "
         f"{spec.seed}-{spec.seed + spec.episodes - 1} (the same for every level and policy); "
         f"noise {spec.noise}, {spec.perception} perception. Each cell: successes / episodes, "
-        "median convergence time to 1 deg over the episodes that converged.", "",
+        "median convergence time to 1 deg over the episodes that converged (how many never did).",
+        "",
         table, "",
     ]  # fmt: skip
     if spec.skipped:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import pytest
 
@@ -108,3 +109,34 @@ def test_axes_cover_the_issue_ranges():
     for name, (lo, hi) in want.items():
         assert (stress.AXES[name].low, stress.AXES[name].high) == (lo, hi)
     assert stress.AXES["operator_speed_mps"].scenario == "scan"
+
+
+def test_every_axis_level_is_what_the_env_draws():
+    """No episode run: each axis's lowest and highest level as the env's episode draw has it."""
+    import numpy as np
+
+    spec = stress.StressSpec(tuple(stress.AXES), 2, 1, 11, "d405", None, "surrogate",
+                             ("admittance",))  # fmt: skip
+    for group in stress.groups_of(spec, Path("unused")):
+        name = group.spec.params[0].partition("=")[0]
+        axis = stress.AXES[name]
+        assert [s[name] for s in group.settings] == [axis.low, axis.high]
+        for setting in group.settings:
+            level = setting[name]
+            env = P.make_env(S.job_of(group.spec, setting))
+            try:
+                env.reset(seed=11)
+                ep = env.episode
+                if name in ("servo_latency_s", "servo_gain"):
+                    drawn = getattr(ep, name)
+                elif name == "noise_scale":
+                    drawn = env.cfg.depth_noise.scale
+                elif name == "operator_speed_mps":
+                    drawn = env.cfg.operator.speed_mps
+                else:
+                    drawn = env.cfg.mount_error_deg
+                assert drawn == pytest.approx(level), (name, level)
+                if name == "mount_error_deg":  # the camera is mounted off by a drawn rotation
+                    assert (np.linalg.norm(ep.mount_rotvec) > 0) == (level > 0)
+            finally:
+                env.close()
