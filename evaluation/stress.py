@@ -21,8 +21,8 @@ runner of ``eval`` and ``sweep``), so ``--workers`` and ``--ray`` behave as ther
 ``results/stress-<timestamp>/``): ``<policy>/<axis>/`` a sweep folder each (``sweep.json``,
 ``episodes.jsonl``, ``sweep.csv``, ``sweep.md``: the same command with the same ``--out``
 resumes), ``stress.csv`` (a row per policy, axis and level), ``stress_<axis>.png`` (success and
-median convergence against the level, a line per policy) and ``report.md`` (a table per axis,
-the figures, the provenance).
+median convergence against the level, a line per policy), ``report.md`` (a table per axis,
+the figures, the latest run's provenance) and ``provenance.json`` (every run into the folder).
 """
 
 from __future__ import annotations
@@ -255,7 +255,12 @@ def write_report(out: Path, spec: StressSpec, rows: list[dict], figures: list[Pa
     lines += [f"![{p.stem}]({p.name})" for p in figures] + [""]
     if failures:
         lines += ["## Failed episodes (PARTIAL)", ""] + [f"- {f}" for f in failures] + [""]
-    lines += ["## Provenance", "", *summary_lines(provenance), ""]
+    lines += [
+        "## Provenance (the latest run; every run: provenance.json)",
+        "",
+        *summary_lines(provenance),
+        "",
+    ]
     (out / "report.md").write_text("\n".join(lines))
     return table
 
@@ -338,6 +343,7 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         results = S.run_groups(groups, backend)
     except KeyboardInterrupt as exc:
+        S.record_provenance(out, prov.as_dict(False, gl=P.GL_NOT_USED))
         return S.interrupted(exc, out)
     finally:
         undo()
@@ -353,6 +359,7 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     write_csv(out / "stress.csv", rows)
     figures = [] if args.no_plots else write_figures(out, spec, rows)
     complete = not failures
+    S.record_provenance(out, prov.as_dict(complete, gl=P.GL_NOT_USED))  # every run: a resume too
     table = write_report(
         out, spec, rows, figures, failures, prov.as_dict(complete, gl=P.GL_NOT_USED)
     )

@@ -75,6 +75,8 @@ def test_resume_runs_nothing_twice(tmp_path, capsys):
     assert harness.main(argv) == 0
     assert "2 done, 0 to run" in capsys.readouterr().out
     assert (out / "admittance" / "mount_error_deg" / "episodes.jsonl").read_text() == before
+    runs = json.loads((out / "provenance.json").read_text())["runs"]
+    assert len(runs) == 2 and all(r["complete"] for r in runs)
 
 
 @pytest.mark.parametrize(
