@@ -40,6 +40,7 @@ from typing import IO, Any
 import numpy as np
 
 from inspect_env.core.errors import BridgeError
+from inspect_env.core.realtime import frozen_heap
 from inspect_env.real.camera import FrameTimeout
 from inspect_env.real.env import RealInspectEnv
 from inspect_env.real.outcome import (  # noqa: F401  (re-exported: the bridge's exit codes)
@@ -192,13 +193,15 @@ class Bridge:
         self._write(
             {
                 "event": "start",
+                "arm": self.env.arm.model,
                 "dry_run": self.env.dry_run,
                 "fps": self.env.camera.fps,
                 "limits": self.env.supervisor.config.__dict__,
             }
         )
         try:
-            result = self._loop()
+            with frozen_heap():  # no full collection of the set-up's objects mid-loop
+                result = self._loop()
         except KeyboardInterrupt:
             self._stop("Ctrl-C")
             result = self._result(EXIT_INTERRUPT, "interrupted (Ctrl-C): arm stopped")
