@@ -282,6 +282,11 @@ def spec_of(args: argparse.Namespace, argv: Sequence[str]) -> StressSpec:
         raise ConfigError(f"--stress sets each axis's scenario and episodes and runs "
                           f"image-free; drop {', '.join(clash)} (--stress-episodes N sets the "
                           "episodes)")  # fmt: skip
+    if getattr(args, "calibration", None) is not None:
+        raise ConfigError(
+            "--stress varies the servo and camera terms that --calibration fixes (a calibrated "
+            "servo overrides the levels): drop --calibration"
+        )
     if args.estimator != "raw" or args.raycast != "mujoco":
         raise ConfigError("--stress runs the default estimator and ray cast (drop --estimator, "
                           "--raycast)")  # fmt: skip

@@ -85,6 +85,7 @@ def test_resume_runs_nothing_twice(tmp_path, capsys):
         (["--stress", "gravity"], "unknown axis gravity"),
         (["--stress", "--scenario", "scan"], "drop --scenario"),
         (["--stress", "--stress-levels", "1"], "--stress-levels must be >= 2"),
+        (["--stress", "--calibration", "cal.json"], "drop --calibration"),
     ],
 )
 def test_bad_stress_input_is_one_line_before_anything_runs(tmp_path, capsys, extra, needle):
