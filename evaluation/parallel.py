@@ -1,5 +1,5 @@
 """The one runner of ``inspect-env eval`` and ``sweep``: episodes in this process, on local
-processes (:mod:`.pool`) or as Ray tasks (:mod:`.ray_backend`).
+processes (:mod:`.pool`) or as Ray tasks (:mod:`inspect_env.core.ray_backend`).
 
 An :class:`EpisodeJob` says everything a worker needs to build the env and the policy of a
 scenario (names and numbers only, so it pickles and hashes); an episode is a job and a seed.
@@ -148,7 +148,7 @@ def release_worker_cache() -> None:
 @dataclass(frozen=True)
 class Backend:
     """Where episodes run: ``workers`` local processes, or the Ray cluster at ``ray_address``
-    (connected by :func:`inspect_env.evaluation.ray_backend.connect` before anything is
+    (connected by :func:`inspect_env.core.ray_backend.connect` before anything is
     written)."""
 
     workers: int
@@ -175,7 +175,7 @@ def run_episodes(
         _run_here(tasks, on_result, on_failure, attempts)
         return
     if backend.ray_address is not None:
-        from inspect_env.evaluation import ray_backend
+        from inspect_env.core import ray_backend
 
         ray_backend.run_tasks(run_episode_task, tasks, on_result, on_failure, attempts=attempts)
         return
@@ -407,7 +407,7 @@ def make_backend(workers: int | None, ray: str | None, retries: int) -> Backend:
     n = default_workers() if workers is None else workers
     address = None
     if ray is not None:
-        from inspect_env.evaluation import ray_backend
+        from inspect_env.core import ray_backend
 
         address = ray_backend.connect(ray, num_cpus=n)
     return Backend(n, address, retries)
@@ -416,6 +416,6 @@ def make_backend(workers: int | None, ray: str | None, retries: int) -> Backend:
 def close_backend(backend: Backend) -> None:
     """Shut down what :func:`make_backend` started for this run (a private Ray instance)."""
     if backend.ray_address == "local":
-        from inspect_env.evaluation import ray_backend
+        from inspect_env.core import ray_backend
 
         ray_backend.disconnect()

@@ -28,17 +28,12 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from inspect_env.core.tasks import TaskFailure
+
 # One BLAS/OpenMP thread per worker: N workers on N cores, not N x N threads fighting.
 _SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-@dataclass(frozen=True)
-class TaskFailure:
-    """A task given up after ``attempts`` tries; ``error`` is the last one (a traceback's last
-    line, or how the worker died)."""
-
-    attempts: int
-    error: str
 
 
 def exception_line(exc: BaseException) -> str:

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import pytest
 
+from inspect_env.core import ray_backend
 from inspect_env.core.errors import ConfigError
-from inspect_env.evaluation import ray_backend
 
 
 def test_a_client_without_the_token_is_told_where_it_comes_from(monkeypatch):

@@ -32,7 +32,7 @@ file, hyperparameters, the policy interface, seeds, versions, wall time; loadabl
 (:mod:`inspect_env.training.curves`).
 
 ``--ray [ADDRESS]`` trains each seed as a Ray task (:func:`train_on_ray`; the cluster and its
-token as ``inspect-env eval --ray``, :mod:`inspect_env.evaluation.ray_backend`): a task trains
+token as ``inspect-env eval --ray``, :mod:`inspect_env.core.ray_backend`): a task trains
 into a temporary folder of its node and returns the seed folder's files, which this process
 writes to ``DIR/seed<S>/``; the curves are then drawn here. A seed's files are the files a local
 run writes, and with the same seed the same model (same parameters on CPU; the json differs in
@@ -450,7 +450,7 @@ def train_on_ray(args, hp, raw_hp, argv, baseline, address: str) -> tuple[list[P
     """Every ``--seed`` as a Ray task (:func:`train_seed_task`, on the cluster ``connect`` has
     joined); each seed's files are written to ``args.out/seed<S>/`` as it finishes. Returns the
     seed folders in ``--seed`` order (those that finished) and a line per seed that failed."""
-    from inspect_env.evaluation import ray_backend
+    from inspect_env.core import ray_backend
 
     print(f"inspect-env train: {len(args.seed)} seeds as Ray tasks on {address}", flush=True)
     done: dict[int, Path] = {}
@@ -489,12 +489,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"inspect-env train: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     if args.ray is not None:
-        from inspect_env.evaluation import parallel, ray_backend
+        from inspect_env.core import ray_backend
+        from inspect_env.training.train import _cpus
 
         try:  # before anything is trained or written
-            address = ray_backend.connect(
-                args.ray, num_cpus=min(len(args.seed), parallel.default_workers())
-            )
+            address = ray_backend.connect(args.ray, num_cpus=min(len(args.seed), _cpus()))
         except InspectEnvError as exc:
             print(f"inspect-env train: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT

@@ -2,7 +2,7 @@
 
 Runs N tasks that do nothing but return a payload the size of an episode's result (a
 results.json record and a 450-sample trace, ~30 KB) through ``evaluation.pool.run_tasks`` and
-``evaluation.ray_backend.run_tasks`` (a private local Ray instance) with W workers each, and
+``inspect_env.core.ray_backend.run_tasks`` (a private local Ray instance) with W workers each, and
 prints the wall time per task after start-up. Divide by the wall time of an episode to get the
 overhead per episode. Usage: python scripts/bench/overhead.py [N] [W]
 """
@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from inspect_env.evaluation import pool, ray_backend
+from inspect_env.core import ray_backend
+from inspect_env.evaluation import pool
 
 
 def payload(i: int) -> tuple[dict, np.ndarray]:

@@ -128,7 +128,7 @@ def run_tasks(
     """``fn(arg)`` for every ``(key, arg)`` as a Ray task (``connect`` first); results and
     failures reported by key as they finish, like :func:`.pool.run_tasks`."""
     ray = _import_ray()
-    from inspect_env.evaluation.pool import TaskFailure
+    from inspect_env.core.tasks import TaskFailure
 
     remote = ray.remote(num_cpus=1, max_retries=attempts - 1, retry_exceptions=True)(fn)
     pending = {remote.remote(arg): key for key, arg in tasks}
