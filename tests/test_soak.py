@@ -70,7 +70,9 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
     with TwinProcess(host=host, backend_factory=factory, controller_config=controller):
         arm = RtdeArm(host, RtdeArmConfig(watchdog_hz=WATCHDOG_HZ)).connect()
         camera = TwinCamera(scene, lambda: arm.read().q).start()
-        operator = ScanningOperator(OperatorConfig(kind="scan", speed_mps=0.02), seed=3)
+        operator = ScanningOperator(  # on a 5 cm area: unbounded, it left the panel at 27 min
+            OperatorConfig(kind="scan", speed_mps=0.02), seed=3, area_radius_m=0.05
+        )
         env = RealInspectEnv(arm, camera, operator)
         recorder = BridgeRecorder(tmp_path / "rec", env, {"accel": 1.0})
         threading.Thread(target=sample_memory, daemon=True).start()

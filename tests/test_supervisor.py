@@ -230,6 +230,40 @@ def test_scanning_operator_gives_the_simulated_scan_on_the_wall_clock() -> None:
         ScanningOperator(OperatorConfig(kind="human"))
 
 
+def _pivot_path(op, minutes: float) -> np.ndarray:
+    """The pivot's distance from its start [m] under ``op`` at 30 Hz: a camera square to a flat
+    part, translated by the command's (v_x, v_y) and turned by its roll."""
+    p, psi, t, out = np.zeros(2), 0.0, 0.0, []
+    cmd = op.command(t)
+    for _ in range(int(minutes * 60 * 30)):
+        c, s = np.cos(psi), np.sin(psi)
+        p = p + np.array([c * cmd[0] - s * cmd[1], s * cmd[0] + c * cmd[1]]) / 30
+        psi += cmd[5] / 30
+        t += 1 / 30
+        cmd = op.command(t)
+        out.append(np.linalg.norm(p))
+    return np.array(out)
+
+
+def test_a_scanning_operator_with_an_area_stays_in_it_for_half_an_hour() -> None:
+    """The soak's operator (0.02 m/s, seed 3): the rolls turn its back-and-forth line, so the
+    pivot wanders 0.14 m in 30 minutes; with ``area_radius_m`` it turns back at the edge."""
+    from inspect_env.real.operator_input import ScanningOperator
+    from inspect_env.scene.operators import OperatorConfig
+
+    cfg = OperatorConfig(kind="scan", speed_mps=0.02)
+    free = _pivot_path(ScanningOperator(cfg, seed=3), 30)
+    assert free.max() > 0.1
+    bounded = ScanningOperator(cfg, seed=3, area_radius_m=0.05)
+    path = _pivot_path(bounded, 30)
+    assert path.max() <= 0.05 + 2 * 0.02 / 30  # one cycle past the edge, then back
+    assert path.max() > 0.045  # it still scans out to the edge
+    np.testing.assert_allclose(np.linalg.norm(bounded.offset_m), path[-1], atol=1e-9)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="area_radius_m"):
+            ScanningOperator(cfg, area_radius_m=bad)
+
+
 def test_keyboard_operator_reads_keys_without_blocking() -> None:
     import os
 

@@ -134,18 +134,51 @@ class KeyboardOperator(OperatorInput):
 
 class ScanningOperator(OperatorInput):
     """The simulated ``scan`` operator, advanced by the time between calls (the first call
-    starts it, at t = 0). Its random draws (direction, rolls) come from ``seed``."""
+    starts it, at t = 0). Its random draws (direction, rolls) come from ``seed``.
 
-    def __init__(self, config: OperatorConfig | None = None, seed: int = 0) -> None:
+    ``area_radius_m``: an operator who stays on the part. The raster's legs go back and
+    forth along a line of the camera's x, y, but the rolls turn that line, so over minutes the
+    pivot wanders (the 30-minute soak left the human-30 panel after 27 minutes). With a radius,
+    the pivot's offset from its start is dead-reckoned from the commands (the translation
+    turned by the roll commanded so far, in the start camera's x, y: exact for a camera that
+    stays square to a flat part), and a command leading further out once the offset is past
+    the radius is reversed, as an operator turns back at the edge of the area. ``None``: the
+    scenario's operator as it is."""
+
+    def __init__(
+        self,
+        config: OperatorConfig | None = None,
+        seed: int = 0,
+        area_radius_m: float | None = None,
+    ) -> None:
         config = config or OperatorConfig(kind="scan")
         if config.kind != "scan":
             raise ActionError(f"ScanningOperator runs the 'scan' operator, got {config.kind!r}")
+        if area_radius_m is not None and not (np.isfinite(area_radius_m) and area_radius_m > 0):
+            raise ActionError(f"area_radius_m must be a number > 0 [m], got {area_radius_m!r}")
         self._operator = Operator(config)
         self._operator.reset(np.random.default_rng(seed))
         self._last_s: float | None = None
+        self.area_radius_m = area_radius_m
+        self.offset_m = np.zeros(2)  # dead-reckoned pivot offset from the start [m]
+        self._roll_rad = 0.0  # roll commanded since the start [rad]
+        self._last_cmd = np.zeros(6)
 
     def command(self, now_s: float | None = None) -> F:
         now = time.monotonic() if now_s is None else now_s
         dt = 0.0 if self._last_s is None else max(now - self._last_s, 0.0)
         self._last_s = now
-        return self._operator.command(dt)
+        cmd = self._operator.command(dt)
+        if self.area_radius_m is None:
+            return cmd
+        self.offset_m = self.offset_m + self._in_start_frame(self._last_cmd[:2]) * dt
+        self._roll_rad += float(self._last_cmd[5]) * dt
+        out = self._in_start_frame(cmd[:2])
+        if np.linalg.norm(self.offset_m) > self.area_radius_m and out @ self.offset_m > 0:
+            cmd[:2] = -cmd[:2]
+        self._last_cmd = cmd.copy()
+        return cmd
+
+    def _in_start_frame(self, v_xy: F) -> F:
+        c, s = np.cos(self._roll_rad), np.sin(self._roll_rad)
+        return np.array([c * v_xy[0] - s * v_xy[1], s * v_xy[0] + c * v_xy[1]])
