@@ -67,6 +67,8 @@ from inspect_env.scene.surfaces import SURFACE_KINDS, SURFACE_REGISTRY
 from inspect_env.sensing.depth_noise import NOISE_PRESETS
 from inspect_env.sensing.raycast import RAYCAST_METHODS
 
+DEPTH_OBS_SOURCES = ("render", "raycast")  # the image env's depth observation
+
 # The typed choices: each ``Literal`` is the field's type, its tuple the valid values.
 Preset = Literal["paper", "randomised"]
 PRESETS: tuple[Preset, ...] = get_args(Preset)
@@ -290,14 +292,17 @@ class EnvConfig:
     terminate_on_lost_view: bool = True
     workspace_m: tuple[tuple[float, float], ...] = TASK.workspace_m
     reward: RewardWeights = field(default_factory=RewardWeights)
-    # --- speed options (issue 24; checked in _check_speed_options) -----------------------------
-    # the ROI ray cast of the image-free pipeline: "mujoco" (mj_multiRay) or "analytic"
-    # (inspect_env.sensing.analytic_ray: closed forms, Newton on the smooth height field)
-    raycast_method: str = "mujoco"
-    # the image env's depth observation: "render" (the rendered full frame, decimated) or
-    # "raycast" (only the observation's pixels ray-cast, and perception on the ray-cast ROI
-    # as in the image-free env: no render at all)
-    depth_obs_source: str = "render"
+    # --- speed options (issue 24; their pairing checked in _check_speed_options) --------------
+    raycast_method: str = option(
+        "mujoco", help="the image-free pipeline's ROI ray cast: mujoco (mj_multiRay) or analytic "
+        "(closed forms, Newton steps on the smooth height field: inspect_env.sensing.analytic_ray)",
+        choices=RAYCAST_METHODS,
+    )  # fmt: skip
+    depth_obs_source: str = option(
+        "render", help="the image env's depth observation: render (the rendered frame, "
+        "decimated) or raycast (only its pixels ray-cast, perception on the ray-cast ROI)",
+        choices=DEPTH_OBS_SOURCES,
+    )  # fmt: skip
     # --- a part given as a mesh file (issue 23; inspect_env.scene.part, part_start) ----------
     # Declared options (their flags: cli_options.add_part_arguments); part is normalised to a
     # tuple of path strings and checked in _check_part_options.
@@ -473,15 +478,7 @@ def _check_calibration(path: Any) -> None:
 
 
 def _check_speed_options(cfg: EnvConfig) -> None:
-    """The speed options' checks (one block, kept apart from the rest)."""
-    require(
-        cfg.raycast_method in RAYCAST_METHODS,
-        f"raycast_method must be one of {RAYCAST_METHODS}, got {cfg.raycast_method!r}",
-    )
-    require(
-        cfg.depth_obs_source in ("render", "raycast"),
-        f"depth_obs_source must be 'render' or 'raycast', got {cfg.depth_obs_source!r}",
-    )
+    """The speed options' pairing (their choices are declared, ``check_options``)."""
     if cfg.depth_obs_source == "raycast" and cfg.depth_source == "render":
         raise ConfigError(
             "depth_obs_source 'raycast' renders nothing: use depth_source 'auto' or 'raycast'"
