@@ -101,12 +101,14 @@ def _run(
     dry_run: bool = False,
     estimator: str = "raw",
     operator: Any = None,
+    controller_kw: dict[str, Any] | None = None,
 ) -> Run:
-    """Twin + bridge on 127.0.0.(30+k); ``during(twin, camera)`` runs in a thread 1 s in."""
+    """Twin + bridge on 127.0.0.(30+k); ``during(twin, camera)`` runs in a thread 1 s in;
+    ``controller_kw``: more ``ControllerConfig`` fields of the twin."""
     log = io.StringIO()
     t_fault = [float("nan"), float("nan")]
     factory = functools.partial(MujocoTwinBackend, SCENE)
-    controller = ControllerConfig(serial_number=twin_serial(SCENE))
+    controller = ControllerConfig(serial_number=twin_serial(SCENE), **(controller_kw or {}))
     with TwinProcess(host=_host(k), backend_factory=factory, controller_config=controller) as twin:
         arm = RtdeArm(_host(k), RtdeArmConfig(dry_run=dry_run)).connect()
         camera = TwinCamera(SCENE, lambda: arm.read().q)
@@ -355,6 +357,27 @@ class _StallingOperator(ProgrammaticOperator):
         if self.k == self.at:
             time.sleep(self.stall_s)
         return super().command(now_s)
+
+
+def test_a_stop_whose_speedstop_outlasts_the_watchdog_is_named_by_its_own_reason() -> None:
+    """The 30-minute soak's end: perception was lost for 1 s while the operator moved the
+    camera, the supervisor's speedStop (it returns when the arm is at rest) took longer than the
+    0.1 s watchdog, which stopped the program, and the run was blamed on a stall of the bridge
+    process. Here the twin calls the arm at rest only below 1e-7 m/s, so the stop takes long."""
+    from inspect_env.real.operator_input import ScanningOperator
+    from inspect_env.scene.operators import OperatorConfig
+
+    operator = ScanningOperator(OperatorConfig(kind="scan", speed_mps=0.02), seed=3)
+    run = _run(
+        41, AdmittancePolicy(), 6.0, lambda tw, cam: cam.inject("zero"), operator=operator,
+        controller_kw={"rest_tol": 1e-7},
+    )  # fmt: skip
+    stop = _first(run.records, "perception_lost")
+    assert stop["sent"]["kind"] == "speedStop"
+    if stop["sent"]["took_s"] > 0.1:  # the watchdog stopped the program meanwhile
+        assert run.result.reason == "perception_lost", run.result.message
+        assert "the speedStop that stopped the arm took" in run.result.message
+    assert run.result.reason != "bridge_stalled", run.result.message
 
 
 def test_the_loop_runs_on_a_frozen_heap_and_thaws_it_after() -> None:
