@@ -152,6 +152,18 @@ class Stall:
         )
 
 
+@dataclass(frozen=True)
+class StopCall:
+    """The supervisor's last non-fatal ``speedStop``: sent in ``cycle``, the call took
+    ``took_s`` [s] (it returns when the arm is at rest), for ``reason`` (a ``Reason`` value),
+    ``message`` the supervisor's text. A long one is a gap of ours, not a stall."""
+
+    cycle: int
+    took_s: float
+    reason: str
+    message: str
+
+
 class Bridge:
     """The loop (module docstring) over ``env`` with ``policy``, logging to ``log``.
 
@@ -176,9 +188,7 @@ class Bridge:
         self._last_cycle: tuple[float, float] | None = None  # (monotonic, process CPU) [s]
         self.stall: Stall | None = None  # the last stall longer than the watchdog period
         self.max_gap_s = 0.0
-        # the last speedStop the supervisor had sent: (cycle, took_s, reason, message); the call
-        # returns when the arm is at rest, and a long one is a gap of ours, not a stall
-        self._stop_call: tuple[int, float, str, str] | None = None
+        self._stop_call: StopCall | None = None
         self.watchdog_s = getattr(env.arm, "watchdog_period_s", None) or DEFAULT_WATCHDOG_S
 
     def _write(self, record: dict[str, Any]) -> None:
@@ -291,7 +301,8 @@ class Bridge:
         sent = record.get("sent") or {}
         if sent.get("kind") == "speedStop" and decision.reasons and not decision.fatal:
             took = float(sent.get("took_s", 0.0))
-            self._stop_call = (self.cycles, took, decision.reasons[0].value, decision.message)
+            reason = decision.reasons[0].value
+            self._stop_call = StopCall(self.cycles, took, reason, decision.message)
         line = {
             "t_s": self._elapsed(),
             "mono_s": round(time.monotonic(), 4),
@@ -340,16 +351,17 @@ class Bridge:
             if (
                 decision.reasons[0] is Reason.PROGRAM_STOPPED
                 and stop is not None
-                and stop[0] == stall.after_cycle
-                and stop[1] >= 0.5 * stall.gap_s
+                and stop.cycle == stall.after_cycle
+                and stop.took_s >= 0.5 * stall.gap_s
             ):  # our own speedStop blocked past the watchdog: the stop's reason is the cause
                 message = (
-                    f"stopped: {stop[3]}; the speedStop that stopped the arm took {stop[1]:.3f} s "
+                    f"stopped: {stop.message}; the speedStop that stopped the arm took "
+                    f"{stop.took_s:.3f} s "
                     "(it returns when the arm is at rest), longer than the controller's RTDE "
                     f"watchdog allows without a command ({self.watchdog_s:.2f} s), which then "
                     "stopped the program. The robot is fine"
                 )
-                return self._result(EXIT_SAFETY, message, stop[2])
+                return self._result(EXIT_SAFETY, message, stop.reason)
             if decision.reasons[0] is Reason.PROGRAM_STOPPED:
                 message = _stall_advice(
                     f"{stall.describe(self.watchdog_s)}; the controller's "
