@@ -404,6 +404,11 @@ def test_a_stall_of_the_bridge_itself_is_named_with_its_length_not_blamed_on_the
     assert "watchdog" in run.stop_reason  # the twin's program was indeed stopped by it
     stall = next(r for r in run.records if r.get("event") == "stall")
     assert 0.4 <= stall["gap_s"] < 0.6
+    phases = stall["phases_s"]  # where the gap went: the observation, which read the operator
+    assert set(phases) <= {"apply", "log", "observe", "policy"}, phases
+    assert max(phases, key=phases.get) == "observe" and phases["observe"] >= 0.4, phases
+    assert sum(phases.values()) == pytest.approx(stall["gap_s"], abs=2e-3)
+    assert "s of the gap was in waiting for the next frame and perceiving it" in message
     gaps = [r["gap_s"] for r in _cycles(run.records)]
     assert max(gaps) == pytest.approx(stall["gap_s"], abs=1e-3)
     assert sorted(gaps)[-2] < RtdeArmConfig().link_dead_s  # one stall, not a slow loop

@@ -34,7 +34,7 @@ import json
 import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import IO, Any
 
 import numpy as np
@@ -123,6 +123,13 @@ STALL_BLAME_S = 1.0  # a program stop seen this soon after a stall of ours is bl
 # the longest gap the loop makes on purpose is a frame timeout, 2 frame periods.
 STALL_FRACTION = 0.75
 DEFAULT_WATCHDOG_S = 0.1  # the UR RTDE watchdog the bridge arms (10 Hz), when the arm says none
+PHASES = {  # the parts of a cycle a stall's gap is split into (Stall.phases_s)
+    "apply": "the supervisor and the speedL call",
+    "log": "writing the log line",
+    "record": "handing the cycle to the recorder",
+    "observe": "waiting for the next frame and perceiving it",
+    "policy": "the policy",
+}
 
 
 @dataclass(frozen=True)
@@ -137,6 +144,7 @@ class Stall:
     after_cycle: int
     ended_s: float
     cpu_s: float
+    phases_s: dict[str, float] = field(default_factory=dict)  # where the gap went [s]
 
     def describe(self, watchdog_s: float) -> str:
         cause = (
@@ -145,6 +153,9 @@ class Stall:
             if self.cpu_s < 0.5 * self.gap_s
             else f"it computed for {self.cpu_s:.3f} s of it"
         )
+        if self.phases_s:
+            slowest = max(self.phases_s, key=self.phases_s.__getitem__)
+            cause += f"; {self.phases_s[slowest]:.3f} s of the gap was in {PHASES[slowest]}"
         return (
             f"the bridge process stalled for {self.gap_s:.3f} s between cycles "
             f"{self.after_cycle} and {self.after_cycle + 1} ({cause}; the controller's RTDE "
@@ -189,6 +200,8 @@ class Bridge:
         self.stall: Stall | None = None  # the last stall longer than the watchdog period
         self.max_gap_s = 0.0
         self._stop_call: StopCall | None = None
+        self._phases: dict[str, float] = {}  # time per phase since the current cycle began [s]
+        self._mark_s = 0.0
         self.watchdog_s = getattr(env.arm, "watchdog_period_s", None) or DEFAULT_WATCHDOG_S
 
     def _write(self, record: dict[str, Any]) -> None:
@@ -256,6 +269,7 @@ class Bridge:
         while self.duration_s is None or time.monotonic() - started < self.duration_s:
             k = 10.0 if first else 1.0  # the first call may warm up (imports, JIT, caches)
             action, policy_s = runner.act(obs, k * cfg.policy_deadline_s, k * cfg.policy_stall_s)
+            self._mark("policy")
             if first and action is not None:
                 check_action(action)
                 first = False
@@ -270,16 +284,25 @@ class Bridge:
         self._stop("duration reached")
         return self._result(EXIT_OK, f"done: {self.duration_s} s, arm stopped")
 
+    def _mark(self, phase: str) -> None:
+        """Add the time since the last mark to ``phase`` (``PHASES``) of the current cycle."""
+        now = time.monotonic()
+        self._phases[phase] = self._phases.get(phase, 0.0) + now - self._mark_s
+        self._mark_s = now
+
     def _gap(self) -> float:
-        """Time since the previous cycle began [s]; notes a stall past the watchdog period."""
+        """Time since the previous cycle began [s]; notes a stall past the watchdog period,
+        with the phases the gap was spent in."""
         now, cpu = time.monotonic(), time.process_time()
         last, self._last_cycle = self._last_cycle, (now, cpu)
+        phases, self._phases, self._mark_s = self._phases, {}, now
         if last is None:
             return 0.0
         gap = now - last[0]
         self.max_gap_s = max(self.max_gap_s, gap)
         if gap > STALL_FRACTION * self.watchdog_s:
-            self.stall = Stall(gap, self.cycles - 1, now, cpu - last[1])
+            phases = {k: round(v, 4) for k, v in phases.items()}
+            self.stall = Stall(gap, self.cycles - 1, now, cpu - last[1], phases)
             self._write(
                 {
                     "event": "stall",
@@ -288,6 +311,7 @@ class Bridge:
                     "gap_s": round(gap, 4),
                     "after_cycle": self.cycles - 1,
                     "cpu_s": round(cpu - last[1], 4),
+                    "phases_s": phases,
                 }
             )
         return gap
@@ -297,6 +321,7 @@ class Bridge:
     ) -> Decision:
         gap = self._gap()
         record = self.env.apply(action, policy_s, late)
+        self._mark("apply")
         decision: Decision = record.pop("decision")
         sent = record.get("sent") or {}
         if sent.get("kind") == "speedStop" and decision.reasons and not decision.fatal:
@@ -312,11 +337,13 @@ class Bridge:
             **record,
         }
         self._write(line)
+        self._mark("log")
         if self.recorder is not None and obs is not None:
             try:
                 self.recorder.cycle(line, obs, self.env)
             except RecordingError as exc:  # no run without its record
                 raise BridgeError(str(exc)) from exc
+            self._mark("record")
         self.cycles += 1
         if self._log_lost:  # no run without its record
             raise BridgeError(self._log_lost)
@@ -331,8 +358,10 @@ class Bridge:
         while True:
             try:
                 obs = env.observe(timeout_s=2.0 / env.camera.fps)
+                self._mark("observe")
                 return obs, env.cycle_info()
             except FrameTimeout as exc:
+                self._mark("observe")
                 waited = time.monotonic() - since
                 if waited > cfg.camera_timeout_s:
                     detail = f"none for {waited:.2f} s: {exc}"
