@@ -277,6 +277,7 @@ def test_a_killed_controller_ends_the_run_at_once_with_its_log_complete(tmp_path
     in 10 with ur_rtde 1.6.5), which the watcher reports as such: exit 3 or 4, never anything
     else, and the process is gone within a few hundred ms of the detection."""
     w = _watched(1, tmp_path, lambda tw: tw.kill("reset"))
+    assert w.records[0]["watchdog_s"] == pytest.approx(0.1)  # RtdeArmConfig's 10 Hz
     end = w.records[-1]
     assert (w.code, end["reason"]) in ((EXIT_SAFETY, "link_lost"), (EXIT_CRASH, "client_crash"))
     assert all(t < w.t_fault + 0.1 for t in _speed_l_times(w.records))
@@ -289,6 +290,14 @@ def test_a_killed_controller_ends_the_run_at_once_with_its_log_complete(tmp_path
     detected = dead[0]["mono_s"] if dead else w.t_fault
     print(f"exit {w.code} {(w.t_end - detected) * 1e3:.0f} ms after the detection")
     assert w.t_end - detected < 0.5
+
+
+def test_the_watchdog_flag_arms_the_controllers_watchdog_and_the_log_says_which(
+    tmp_path: Path,
+) -> None:
+    w = _watched(14, tmp_path, None, duration_s=1.0, extra=("--watchdog-hz", "5"))
+    assert w.code == EXIT_OK, w.records[-1]["message"]
+    assert w.records[0]["watchdog_s"] == pytest.approx(0.2)  # the default's 0.1: below
 
 
 def test_a_crash_of_the_control_process_is_a_stop_with_the_whole_log(

@@ -101,6 +101,13 @@ def test_help_formatter_leaves_unset_options_alone() -> None:
         (["bridge", "--robot", "127.0.0.9", "--duration", "-1"], "--duration must be in (0, "),
         (["bridge", "--robot", "127.0.0.9", "--v-max", "-1"], "--v-max must be in (0, 0.25] m/s"),
         (["bridge", "--robot", "127.0.0.9", "--seed", "-1"], "--seed must be >= 0"),
+        (["bridge", "--robot", "127.0.0.9", "--watchdog-hz", "1"], "at least 2 Hz, got 1"),
+        (["bridge", "--robot", "127.0.0.9", "--watchdog-hz", "20"], "half of --fps (15 Hz at 30"),
+        (["bridge", "--robot", "127.0.0.9", "--watchdog-hz", "0"], "in (0, 500] Hz, got 0"),
+        (
+            ["bridge", "--robot", "127.0.0.9", "--servo", "moveit", "--watchdog-hz", "5"],
+            "MoveIt Servo has its own",
+        ),
         (["twin", "--seed", "-5"], "--seed must be >= 0, got -5"),
     ],
 )

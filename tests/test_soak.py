@@ -5,12 +5,13 @@ no safety stop, the resident memory of the bridge's process grows by less than 1
 the first 30 s, the control period's p99 is within 20 % of 1/30 s, and the recording holds
 every cycle the log holds.
 
-``INSPECT_ENV_SOAK_WATCHDOG_HZ`` sets the RTDE watchdog the bridge arms (default 2 Hz, 0.5 s).
-The real arm's 10 Hz (0.1 s) is what the 30-minute figures in docs/deploy.md use, run at
-real-time priority; in the suite a shared CI machine descheduled the whole process for 0.17 s
-once in 5141 cycles (session 4's CI run), a stall the bridge names correctly
-(tests/test_bridge.py tests that) but not what this test measures. Gaps longer than 75 ms
-(stalls at 10 Hz) are counted and printed either way.
+``INSPECT_ENV_SOAK_WATCHDOG_HZ`` sets the RTDE watchdog the bridge arms (default 2 Hz, 0.5 s):
+in the suite a shared CI machine descheduled the whole process for 0.17 s once in 5141 cycles
+(session 4's CI run), a stall the bridge names correctly (tests/test_bridge.py tests that) but
+not what this test measures. The 30-minute figures (README, docs/deploy.md "Soak") ran at
+real-time priority with 5 Hz (0.2 s); at the arm's 10 Hz this shared VM ended such runs on one
+late wake-up every 25-30 minutes. Gaps longer than 75 ms (stalls at 10 Hz) are counted and
+printed either way.
 """
 
 from __future__ import annotations

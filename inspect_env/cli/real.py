@@ -37,6 +37,7 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.task import TASK
 from inspect_env.envs.cli_options import add_part_arguments
+from inspect_env.real.arm import RtdeArmConfig
 from inspect_env.real.outcome import EXIT_REFUSED, BridgeResult
 from inspect_env.real.supervisor import Supervisor, SupervisorConfig
 
@@ -49,6 +50,8 @@ if TYPE_CHECKING:
 V_MAX_CEILING_MPS = TASK.action_linear_scale_mps  # no policy action can ask for more (0.25 m/s)
 W_MAX_CEILING_RADPS = TASK.action_angular_scale_radps  # likewise (1 rad/s)
 DURATION_CEILING_S = 3600.0  # omit --duration to run until Ctrl-C
+WATCHDOG_FLOOR_HZ = 2.0  # 0.5 s: 5 cm at the 0.1 m/s speed limit before the controller stops it
+WATCHDOG_CEILING_HZ = 500.0  # the RTDE rate
 
 
 def load_policy(spec: str, ctrl_dt_s: float) -> tuple[Any, bool]:
@@ -155,6 +158,14 @@ def _bridge_parser() -> argparse.ArgumentParser:
         help=f"camera angular speed limit (0, {W_MAX_CEILING_RADPS:g}] rad/s",
     )
     p.add_argument(
+        "--watchdog-hz",
+        type=bounded_float("--watchdog-hz", WATCHDOG_CEILING_HZ, "Hz"),
+        default=RtdeArmConfig.watchdog_hz,
+        help="the controller's RTDE watchdog: it stops the program when no command arrives for "
+        f"1/f s; at least {WATCHDOG_FLOOR_HZ:g} Hz and at most half of --fps. Lower it only where "
+        "the PC wakes the bridge late (scripts/latency_probe.py; docs/deploy.md, Stalls)",
+    )
+    p.add_argument(
         "--in-process",
         action="store_true",
         help="run the loop in this process, without crash isolation (for debugging)",
@@ -206,12 +217,22 @@ def _bridge_argument_problem(args: argparse.Namespace) -> str | None:
         return "give --keyboard or --scan-speed, not both"
     if args.seed < 0:
         return f"--seed must be >= 0, got {args.seed}"
+    if args.watchdog_hz < WATCHDOG_FLOOR_HZ:  # the arm's last stop if the bridge hangs: a
+        # slower one lets it run on for more than 5 cm at the 0.1 m/s speed limit
+        return f"--watchdog-hz must be at least {WATCHDOG_FLOOR_HZ:g} Hz, got {args.watchdog_hz:g}"
+    if args.watchdog_hz > args.fps / 2:  # one frame period late would trip it
+        return (
+            f"--watchdog-hz must be at most half of --fps ({args.fps / 2:g} Hz at {args.fps} "
+            f"Hz), got {args.watchdog_hz:g}"
+        )
+    if args.servo == "moveit" and args.watchdog_hz != RtdeArmConfig.watchdog_hz:
+        return "--watchdog-hz is the RTDE watchdog of --servo rtde; MoveIt Servo has its own"
     return None
 
 
 def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
     """Policy, arm, camera and env from the parsed flags; refuses (raises) before any motion."""
-    from inspect_env.real.arm import RtdeArm, RtdeArmConfig
+    from inspect_env.real.arm import RtdeArm
     from inspect_env.real.bridge import Bridge
     from inspect_env.real.env import RealInspectEnv
 
@@ -222,7 +243,10 @@ def build_bridge(args: argparse.Namespace, log: Any) -> Bridge:
 
         arm = make_moveit_arm(args.robot, dry_run=args.dry_run)
     else:
-        arm = RtdeArm(args.robot, RtdeArmConfig(accel=sup.config.accel_max, dry_run=args.dry_run))
+        config = RtdeArmConfig(
+            accel=sup.config.accel_max, dry_run=args.dry_run, watchdog_hz=args.watchdog_hz
+        )
+        arm = RtdeArm(args.robot, config)
     arm.connect()
     try:
         camera = _camera(args, arm)

@@ -222,6 +222,7 @@ class Bridge:
                 "arm": self.env.arm.model,
                 "dry_run": self.env.dry_run,
                 "fps": self.env.camera.fps,
+                "watchdog_s": getattr(self.env.arm, "watchdog_period_s", None),
                 "limits": self.env.supervisor.config.__dict__,
             }
         )
