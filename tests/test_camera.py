@@ -28,6 +28,7 @@ from inspect_env.core.intrinsics import (  # noqa: E402
 )
 from inspect_env.evaluation.bench_perception import build_scene, true_normal_cam  # noqa: E402
 from inspect_env.sensing.camera import (  # noqa: E402
+    DEPTH_UNUSED_RENDER_FLAGS,
     DEPTH_ZFAR_M,
     DEPTH_ZNEAR_M,
     DepthRenderer,
@@ -385,3 +386,25 @@ def test_a_crop_gets_the_noise_of_its_full_frame():
     assert np.std(out) == pytest.approx(0.5**2 * 0.08 / (426.6 * 0.018), rel=0.1)
     near = apply_depth_noise(frontal(0.045, crop), crop, only(range=True), np.random.default_rng(1))
     assert np.all(near > 0)  # 424x240 min-Z is 40 mm
+
+
+def test_depth_renderer_skips_the_passes_depth_does_not_need_and_reads_the_same_depth():
+    """Shadows, reflections, the skybox, fog and haze are off in the depth render; turned back
+    on, the depth of the env's scenes (the randomised surfaces, their table) is the same to the
+    bit: they colour pixels and never write the depth that is read."""
+    import gymnasium as gym
+
+    import inspect_env  # noqa: F401  (registers the ids)
+
+    env = gym.make("InspectSurface-v1").unwrapped
+    for seed in (0, 1, 2):
+        env.reset(seed=seed)
+        fast = env.sensor.render_depth(env.data)
+        scene = env.sensor._renderer._renderer.scene
+        flags = [int(getattr(mujoco.mjtRndFlag, f)) for f in DEPTH_UNUSED_RENDER_FLAGS]
+        assert not scene.flags[flags].any()
+        scene.flags[flags] = 1
+        full = env.sensor.render_depth(env.data)
+        scene.flags[flags] = 0
+        assert (fast > 0).mean() > 0.5 and np.array_equal(fast, full)
+    env.close()

@@ -46,6 +46,9 @@ from inspect_env.core.intrinsics import Intrinsics
 
 DEPTH_ZNEAR_M = 0.005  # below every D405 min-Z (40 mm at 424x240)
 DEPTH_ZFAR_M = 2.0  # above the noise model's far limit (1 m); background reads as 0
+# MuJoCo render passes a depth frame does not need (DepthRenderer turns them off)
+DEPTH_UNUSED_RENDER_FLAGS = ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG",
+                             "mjRND_HAZE")
 
 
 def fovy_deg(intrinsics: Intrinsics) -> float:
@@ -157,6 +160,11 @@ class DepthRenderer:
             self._model.vis.quality.offsamples = samples
         _note_gl_used()  # the context is current right after it is made
         self._renderer.enable_depth_rendering()
+        # Passes that colour the image and never write the depth a frame is read from:
+        # shadows, reflections, the skybox, fog and haze. Off, the depth is the same to the bit
+        # (tests/test_camera.py) and a render is 3-5 ms cheaper on llvmpipe (docs/parts.md).
+        for flag in DEPTH_UNUSED_RENDER_FLAGS:
+            self._renderer.scene.flags[getattr(mujoco.mjtRndFlag, flag)] = 0
         self._option = mujoco.MjvOption()
         for group in self.hidden_groups:
             self._option.geomgroup[group] = 0
