@@ -343,3 +343,56 @@ def test_part_scan_operator_slows_where_the_normal_turns_fast(ball_mm):
     env = gym.make("InspectSurfaceLite-v1", **kw).unwrapped  # no cap: the set speed
     assert env.reset(seed=1)[1]["operator_speed_mps"] == 0.05
     env.close()
+
+
+def _scan_plate(plate, lookahead_m: float, steps: int):
+    """The paper's law under a fast scanning operator (5 cm/s, 10 s legs) over a 20 cm plate;
+    per step: the operator's heading in the world, whether the true axis meets the part."""
+    from inspect_env.controllers.policy import AdmittancePolicy
+    from inspect_env.robot.model import site_T_world
+
+    env = gym.make("InspectSurfaceLite-v1", part=str(plate), part_tilt_deg=(0.0, 0.0),
+                   initial_error_deg=(5.0, 5.0), part_scan_lookahead_m=lookahead_m,
+                   operator={"kind": "scan", "speed_mps": 0.05, "leg_s": 10.0}).unwrapped
+    obs, _ = env.reset(seed=2)
+    policy = AdmittancePolicy.for_env(env)
+    headings, on_part = [], []
+    for _ in range(steps):
+        obs, _, terminated, _, info = env.step(policy.act(obs))
+        T = site_T_world(env.data, env.sim.idx.site_camera)
+        headings.append(T[:3, :2] @ env.operator.heading_cam(env.cfg.ctrl_dt_s))
+        on_part.append(bool(np.isfinite(env._part_hits(env.data, T[:3, 3], T[:3, 2][None]))[0]))
+        if terminated:
+            break
+    env.close()
+    return np.array(headings), np.array(on_part), info
+
+
+def test_part_scan_operator_turns_around_before_the_axis_leaves_the_part(tmp_path):
+    """Without part_scan_lookahead_m a 5 cm/s leg of 10 s runs the optical axis off a 20 cm
+    plate; with it (1 cm) the operator turns where the surface 1 cm ahead stops being
+    inspectable (the aligned ROI off the plate), so the axis stays on the plate."""
+    plate = write_mesh(tmp_path / "plate.stl", *box((0.1, 0.1, 0.005)))
+    _, on_part, info = _scan_plate(plate, 0.0, 150)
+    assert not on_part.all()  # the control: the raster runs off the plate
+    headings, on_part, info = _scan_plate(plate, 0.01, 150)
+    assert on_part.all() and not info["collision"]
+    turns = np.flatnonzero(np.einsum("ij,ij->i", headings[1:], headings[:-1]) < 0)
+    assert len(turns) >= 1  # 5 s at 5 cm/s on a plate whose ROI-safe middle is ~15 cm
+
+
+def test_operator_turn_around_reverses_the_heading_and_restarts_the_leg():
+    from inspect_env.scene.operators import Operator, OperatorConfig
+
+    op = Operator(OperatorConfig(kind="scan", speed_mps=0.02, leg_s=1.0, roll_rate_hz=0.0))
+    op.reset(np.random.default_rng(0))
+    dt = 0.1
+    for _ in range(7):
+        op.command(dt)
+    before = op.heading_cam(dt)
+    op.turn_around(dt)
+    assert np.allclose(op.heading_cam(dt), -before)
+    cmds = [op.command(dt)[:2] for _ in range(9)]  # a full leg (1 s) the new way
+    assert all(np.allclose(c, -0.02 * before) for c in cmds)
+    op.command(dt)
+    assert np.allclose(op.command(dt)[:2], 0.02 * before)  # the next leg: back again

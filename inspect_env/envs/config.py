@@ -341,6 +341,11 @@ class EnvConfig:
         "at most this fraction of the law's rotation limit v_max / standoff (0: no cap)",
         low=0.0, high=1.0,
     )  # fmt: skip
+    part_scan_lookahead_m: float = option(
+        0.0, help="a scanning operator on a part turns around where the optical axis, this far "
+        "ahead, leaves the inspectable surface (the start sampler's rules; holds where both "
+        "ways do; 0: never)", units="m", low=0.0, high=0.2,
+    )  # fmt: skip
 
     # --- calibration (issue 25; inspect_env.envs.calibration_file) ---------------------------
     # A calibration file (inspect-env calibrate ... --out FILE): its servo block replaces the

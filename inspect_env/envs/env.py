@@ -256,6 +256,7 @@ class InspectSurfaceEnv(gym.Env):
         self._prev_action = np.zeros(6)
         self._step_index = 0
         self._lost_s = 0.0
+        self._operator_saw = True  # the operator's view of the perception (part scan)
         if self._fusion is not None:
             self._fusion.reset()
         self._read_arm()
@@ -300,8 +301,13 @@ class InspectSurfaceEnv(gym.Env):
         """The operator's next command; on a part with ``part_scan_turn_frac`` > 0, at the
         speed that keeps the truth normal under the axis turning at no more than that fraction
         of the law's rotation limit ``v_max_mps / standoff_m``, where it is now:
-        ``PartStartSampler.turn_rate_along`` the operator's line of travel."""
+        ``PartStartSampler.turn_rate_along`` the operator's line of travel; with
+        ``part_scan_lookahead_m`` > 0, turned around or held first where the part ahead is not
+        inspectable (:meth:`_keep_operator_on_part`)."""
         cfg, kind = self.cfg, self._active_part
+        if kind is not None and cfg.part_scan_lookahead_m > 0 and self._part_sampler is not None:
+            if not self._keep_operator_on_part(kind):
+                return self.operator.command(cfg.ctrl_dt_s)  # held: both ways leave the part
         if kind is not None and cfg.part_scan_turn_frac > 0 and self._part_sampler is not None:
             T = site_T_world(self.data, self.sim.idx.site_camera)
             ep = self.episode
@@ -313,6 +319,33 @@ class InspectSurfaceEnv(gym.Env):
             self.operator.cap_speed(cfg.part_scan_turn_frac * omega_radps / rate if rate > 0
                                     else math.inf)  # fmt: skip
         return self.operator.command(cfg.ctrl_dt_s)
+
+    def _keep_operator_on_part(self, kind: PartKind) -> bool:
+        """Turn the operator around where the camera, moved ``part_scan_lookahead_m`` the way
+        its next command goes, would not see inspectable surface
+        (``PartStartSampler.inspectable``) and the other way would; hold it (speed 0 for the
+        next command; False) where neither would. And turn it around when the live view has
+        just lost the surface (the newest frame's estimate invalid, the one before valid), as
+        an operator watching the perception status backs off to where it measured."""
+        sampler, ep, cfg = self._part_sampler, self.episode, self.cfg
+        assert sampler is not None
+        self.operator.cap_speed(math.inf)  # a hold lasts one command
+        seen = self._step_index == 0 or self._frames[-1].estimate.valid
+        lost, self._operator_saw = self._step_index > 0 and self._operator_saw and not seen, seen
+        if lost:  # the live view just lost the surface: back off the way it came
+            self.operator.turn_around(cfg.ctrl_dt_s)
+            return True
+        T = site_T_world(self.data, self.sim.idx.site_camera)
+        ahead = T[:3, :2] @ self.operator.heading_cam(cfg.ctrl_dt_s)
+        step = cfg.part_scan_lookahead_m * ahead
+        R_wp, p_wp = ep.R_world_surface, ep.p_world_surface
+        if sampler.inspectable(kind, R_wp, p_wp, T[:3, :3], T[:3, 3] + step):
+            return True
+        if sampler.inspectable(kind, R_wp, p_wp, T[:3, :3], T[:3, 3] - step):
+            self.operator.turn_around(cfg.ctrl_dt_s)
+            return True
+        self.operator.cap_speed(0.0)
+        return False
 
     def _part_hits(self, data: mujoco.MjData, origin: NDArray, dirs: NDArray) -> NDArray:
         """Distances [m] along world rays from ``origin`` to this episode's part (inf: miss)."""

@@ -10,7 +10,8 @@ it never commands tilt. All randomness comes from the generator passed to ``rese
   reversing every ``leg_s`` seconds (a raster), and now and then (Poisson, ``roll_rate_hz``)
   rolls about the optical axis at ``roll_speed_radps`` for ``roll_duration_s``. Its speed can
   be capped from one command to the next (``cap_speed``: on a part, the env slows it where the
-  part curves, ``part_scan_turn_frac``).
+  part curves, ``part_scan_turn_frac``), and it can be turned around (``turn_around``: on a
+  part, the env turns it where the surface ahead is not inspectable, ``part_scan_lookahead_m``).
 - ``human``: the scanning pattern seen through a human: speed and direction wander
   (Ornstein-Uhlenbeck, time constant 0.5 s), with pauses (Poisson, mean 0.8 s), a reaction
   delay of 0.25 s and small roll jitter.
@@ -62,6 +63,7 @@ class Operator:
         self._rng = rng
         self._t = 0.0
         self._speed_mps = self.config.speed_mps
+        self._leg_t0 = 0.0  # when the current raster began (turn_around restarts it)
         angle = rng.uniform(0.0, 2 * np.pi)
         self._dir = np.array([np.cos(angle), np.sin(angle)])
         self._roll_left = 0.0
@@ -76,8 +78,7 @@ class Operator:
         self._t += dt_s
         if cfg.kind == "none":
             return np.zeros(6)
-        leg = int(self._t // cfg.leg_s)
-        v_xy = self._speed_mps * self._dir * (1.0 if leg % 2 == 0 else -1.0)
+        v_xy = self._speed_mps * self._dir * self._leg_sign(self._t)
         roll = self._roll(dt_s)
         if cfg.kind == "human":
             v_xy, roll = self._humanise(v_xy, roll, dt_s)
@@ -93,6 +94,22 @@ class Operator:
     def direction_cam(self) -> NDArray[np.float64]:
         """The line of travel in the camera's x, y (unit (2,); a leg runs along it or back)."""
         return self._dir.copy()
+
+    def heading_cam(self, dt_s: float) -> NDArray[np.float64]:
+        """The way the next command of ``dt_s`` seconds translates, in the camera's x, y (unit
+        (2,): :attr:`direction_cam` or its reverse, as the raster's leg then runs)."""
+        return self._dir * self._leg_sign(self._t + dt_s)
+
+    def turn_around(self, dt_s: float) -> None:
+        """Run the other way from the next command (of ``dt_s`` seconds) on, a fresh leg of
+        ``leg_s`` (:meth:`heading_cam` reversed): a part scan turns where the surface ahead
+        is not inspectable (``part_scan_lookahead_m``, the env)."""
+        self._dir = -self.heading_cam(dt_s)
+        self._leg_t0 = self._t
+
+    def _leg_sign(self, t_s: float) -> float:
+        leg = int((t_s - self._leg_t0) // self.config.leg_s)
+        return 1.0 if leg % 2 == 0 else -1.0
 
     def cap_speed(self, speed_mps: float) -> None:
         """Translate at ``min(config speed_mps, speed_mps)`` [m/s] from the next command on

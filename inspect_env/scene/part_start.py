@@ -321,6 +321,39 @@ class PartStartSampler:
         dist = np.linalg.norm(points[1:] - points[0], axis=1)
         return float(np.max(np.arccos(np.clip(cos, -1.0, 1.0)) / np.maximum(dist, 1e-9)))
 
+    def inspectable(self, kind: PartKind, R_wp: F, p_wp: F, R_wc: F, p_wc: F) -> bool:
+        """Whether a camera at ``p_wc`` [world] looking along ``R_wc``'s optical axis sees the
+        part's inspectable surface there, by the start sampler's own rules for a start's
+        aligned pose (module docstring): the axis meets the part; its truth normal n there
+        faces the camera side (``facing``); the camera aligned on n at the standoff stays in
+        the workspace (``workspace``); every ray of the aligned ROI grid meets the part
+        (``edge``) and none sees a feature sharper than the estimator follows (``feature``).
+        Not checked (too costly per step): IK, singularity, the estimator itself. What a
+        scanning operator on a part asks of the point ahead (``part_scan_lookahead_m``)."""
+        to_local = lambda v: v @ R_wp  # noqa: E731  (row vectors: R_wp.T @ v)
+        o, d = to_local(np.asarray(p_wc, float) - p_wp), to_local(np.asarray(R_wc)[:, 2])
+        t, tri, bary = kind.geometry.cast(o[None], d[None])
+        if not np.isfinite(t[0]):
+            return False
+        n_local = kind.geometry.normal_at(tri, bary)[0]
+        if float(n_local @ d) > 0.0:  # turned to the camera (an open sheet has two sides)
+            n_local = -n_local
+        normal = R_wp @ n_local
+        if normal[2] < FACING_MIN_Z:
+            return False
+        anchor_local = o + t[0] * d
+        R_al, p_al = aligned_pose(np.asarray(R_wc, float), normal, R_wp @ anchor_local + p_wp,
+                                  self.cfg.standoff_m)  # fmt: skip
+        if not self._in_box(p_al):
+            return False
+        dirs = to_local(self._rays_cam @ R_al.T)
+        origins = np.repeat(to_local(p_al - p_wp)[None], len(dirs), axis=0)
+        t, tri, bary = kind.geometry.cast(origins, dirs)
+        if not np.isfinite(t).all():
+            return False
+        hits = origins + t[:, None] * dirs
+        return not self._sharp(kind.geometry.normal_at(tri, bary), hits, anchor_local, n_local)
+
     def _scan_room(self, kind: PartKind, R_wp: F, p_wp: F, R_al: F, p_al: F) -> bool:
         """The aligned camera's axis meets the part at 8 offsets of ``part_scan_margin_m``."""
         ang = np.linspace(0.0, 2 * math.pi, SCAN_DIRECTIONS, endpoint=False)

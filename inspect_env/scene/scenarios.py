@@ -31,7 +31,12 @@ parts 7-30 cm across (a blade's chord), and its starts keep 3 cm of part around 
 direction (``part_scan_margin_m``; the operator's direction is drawn after the start). Its
 operator slows where the part curves (``part_scan_turn_frac``): at most 0.02 m/s, and at each
 step no faster than makes the normal under the axis turn at 0.8 of the law's rotation limit
-v_max / standoff where the axis is (v <= 0.8 x 0.33 rad/s / turn rate [rad/m]).
+v_max / standoff where the axis is (v <= 0.8 x 0.33 rad/s / turn rate [rad/m]). It turns
+around where the optical axis 1 cm ahead would leave the inspectable surface, the one its
+starts are drawn on (``part_scan_lookahead_m``: the axis meets the part, facing, in the
+workspace, the aligned ROI all on the part and free of sharp features), and holds where
+neither way is inspectable; so the raster stays on the part instead of running off a tooth's
+edge or into a housing's opening.
 
 Episode counts: the paper-* and human-30 scenes are one flat plane with one start angle; the
 seed changes only the tilt axis azimuth and the camera's error draws, so a few episodes show
@@ -120,6 +125,9 @@ PART_SCAN_LEG_M = 0.03  # part-scan's raster leg (0.02 m/s for 1.5 s), kept on t
 # part-scan's operator slows where the part curves: the normal under the axis turns at most
 # 0.8 of the law's rotation limit v_max / standoff (0.33 rad/s), 20 % left for the law's lag
 PART_SCAN_TURN_FRAC = 0.8
+# part-scan's operator turns around where the axis, 1 cm ahead (half a second at 0.02 m/s),
+# would leave the surface its starts are drawn on (PartStartSampler.inspectable)
+PART_SCAN_LOOKAHEAD_M = 0.01
 SWEEP_SPEEDS_MPS = {"scan": 0.02, "scan-slow": 0.01, "scan-fast": 0.05}
 
 
@@ -171,6 +179,7 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
         "part-scan", "scanning operator (0.02 m/s, 3 cm raster) over your part, 5-20 deg start",
         "randomised", _frozen(initial_error_deg=(5.0, 20.0), part_scan_margin_m=PART_SCAN_LEG_M,
                               part_scan_turn_frac=PART_SCAN_TURN_FRAC,
+                              part_scan_lookahead_m=PART_SCAN_LOOKAHEAD_M,
                               operator=_frozen(kind="scan", speed_mps=0.02, leg_s=1.5)),
         _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True,
         coverage_incidence_deg=30.0),
