@@ -75,3 +75,26 @@ def test_the_controller_aligns_on_a_heldout_part(name):
     aligned = sum(e <= 1.0 for e in final)
     assert aligned == 6, f"{aligned}/6 aligned within 1 deg: {np.round(final, 2)}"
     assert np.median(final) <= 0.4, f"median final error {np.median(final):.2f} deg"
+
+
+@pytest.mark.slow
+def test_the_scanning_operator_stays_on_the_heldout_duck():
+    """part-scan on the duck (scale 0.15), the curvature feed-forward policy, seeds 0-5 through
+    the evaluation's own episode path: every episode succeeds and the mean tracking error is at
+    most 1 deg (the issue's part-scan level; docs/parts.md has the 12-episode figures: 12/12,
+    0.53 deg)."""
+    from inspect_env.evaluation import harness, parallel
+
+    entry, path = heldout_mesh("duck")
+    job = parallel.EpisodeJob(
+        "part-scan", policy="admittance-curvature", noise="d405", image=False,
+        env=(("part", (str(path),)), ("part_scale", entry.scale), ("part_units", entry.units)),
+    )  # fmt: skip
+    env, policy, scenario, n_steps = parallel._prepared(job)
+    records = [harness.run_episode(env, policy, scenario, seed, n_steps, reference=False)[0]
+               for seed in range(6)]  # fmt: skip
+    parallel.release_worker_cache()
+    tracking = [r["tracking_error_deg"] for r in records]
+    reasons = [r["termination_reason"] for r in records]
+    assert all(r["success"] for r in records), list(zip(reasons, tracking, strict=True))
+    assert np.mean(tracking) <= 1.0, np.round(tracking, 2)

@@ -351,9 +351,14 @@ def _scan_plate(plate, lookahead_m: float, steps: int):
     from inspect_env.controllers.policy import AdmittancePolicy
     from inspect_env.robot.model import site_T_world
 
-    env = gym.make("InspectSurfaceLite-v1", part=str(plate), part_tilt_deg=(0.0, 0.0),
-                   initial_error_deg=(5.0, 5.0), part_scan_lookahead_m=lookahead_m,
-                   operator={"kind": "scan", "speed_mps": 0.05, "leg_s": 10.0}).unwrapped
+    env = gym.make(
+        "InspectSurfaceLite-v1",
+        part=str(plate),
+        part_tilt_deg=(0.0, 0.0),
+        initial_error_deg=(5.0, 5.0),
+        part_scan_lookahead_m=lookahead_m,
+        operator={"kind": "scan", "speed_mps": 0.05, "leg_s": 10.0},
+    ).unwrapped
     obs, _ = env.reset(seed=2)
     policy = AdmittancePolicy.for_env(env)
     headings, on_part = [], []

@@ -47,8 +47,13 @@ from inspect_env.core.intrinsics import Intrinsics
 DEPTH_ZNEAR_M = 0.005  # below every D405 min-Z (40 mm at 424x240)
 DEPTH_ZFAR_M = 2.0  # above the noise model's far limit (1 m); background reads as 0
 # MuJoCo render passes a depth frame does not need (DepthRenderer turns them off)
-DEPTH_UNUSED_RENDER_FLAGS = ("mjRND_SHADOW", "mjRND_REFLECTION", "mjRND_SKYBOX", "mjRND_FOG",
-                             "mjRND_HAZE")
+DEPTH_UNUSED_RENDER_FLAGS = (
+    "mjRND_SHADOW",
+    "mjRND_REFLECTION",
+    "mjRND_SKYBOX",
+    "mjRND_FOG",
+    "mjRND_HAZE",
+)
 
 
 def fovy_deg(intrinsics: Intrinsics) -> float:
