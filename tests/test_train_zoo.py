@@ -331,7 +331,8 @@ def test_unknown_config_names_the_shipped_files(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert train.main(["--config", "nope.yml"]) == 2
     err = capsys.readouterr().err
-    assert "nope.yml" in err and "ppo_residual.yml, sac_residual.yml" in err
+    assert "nope.yml" in err
+    assert all(name in err for name in ("ppo.yml", "ppo_residual.yml", "sac_residual.yml"))
 
 
 def test_hyperparams_readme_names_only_files_that_exist():

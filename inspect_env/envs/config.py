@@ -120,6 +120,13 @@ class RewardWeights:
     -10: the orbit about the pivot itself moves the camera sideways (|v| = d |w|), so at v_max
     it cost 1 per step, as much as being aligned earns, and paid the policy to converge slowly;
     at -1 it still penalises lateral drift without outweighing the task.
+
+    ``below_band`` (0 by default, issue 26 item 4): ``in_band`` is flat inside the band, so a
+    policy is paid the same at 0.99 deg as at 0.1 deg and nothing pushes a borderline scene
+    further in. The term ``below_band`` is ``clip((1 - e) / (1 - 0.2), 0, 1)`` of the true
+    error ``e`` [deg] (``inspect_env.envs.rewards.BELOW_BAND_FLOOR_DEG``): 0 at the band's
+    edge, 1 at 0.2 deg and under (about the perception's noise floor, where further precision
+    cannot be seen). With its weight 0 the term is left out of ``info["reward_terms"]``.
     """
 
     alignment_deg: float = -0.02
@@ -129,6 +136,15 @@ class RewardWeights:
     speed_violation: float = -50.0
     standoff: float = -5.0
     operator_tracking: float = -1.0
+    # --- below the band (issue 26 item 4): off by default, so the ids' reward is unchanged ---
+    below_band: float = option(
+        0.0, help="weight of the below-band term (0 at the 1 deg band's edge, rising linearly "
+        "to 1 at 0.2 deg true error and under): pays for a final error well inside the band",
+        low=0.0, high=100.0,
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
 
 # --- nested option groups (each a frozen config; flat gym.make keys map into them, FLAT_KEYS) -

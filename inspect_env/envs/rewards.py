@@ -10,7 +10,10 @@ Incentives (the default ``RewardWeights``; the choices and why are in its docstr
 * ending the episode (collision, lost view, joint limit, workspace exit) costs ``terminated``
   (-100) once: more than 100 steps (the 0.99 discount's horizon) at 45 deg, so no policy gains
   by ending early (with only negative terms, ending early was the best return);
-* speed above v_max, action effort, standoff and operator tracking as before.
+* speed above v_max, action effort, standoff and operator tracking as before;
+* an option, off by default (``below_band``, issue 26 item 4): a term that keeps paying below
+  the band, 0 at 1 deg rising linearly to 1 at ``BELOW_BAND_FLOOR_DEG`` (0.2 deg), so a final
+  error of 0.99 deg is no longer paid as well as one of 0.2 deg.
 """
 
 from __future__ import annotations
@@ -30,6 +33,8 @@ REWARD_WEIGHTS_V0 = RewardWeights(
 )
 MISSING_ERROR_DEG = 90.0  # alignment term when the optical axis misses the surface
 IN_BAND_DEG = 1.0  # the convergence band of the harness (envs.metrics.BAND_DEG)
+# The below-band term (RewardWeights.below_band, off by default) reaches 1 here [deg].
+BELOW_BAND_FLOOR_DEG = 0.2
 
 
 def reward_terms(
@@ -52,7 +57,7 @@ def reward_terms(
     lateral = float(np.linalg.norm(twist[:2] - op[:2]))
     roll = abs(float(twist[5] - op[5])) * cfg.standoff_m
     finite = bool(np.isfinite(err))
-    return {
+    terms = {
         "alignment_deg": float(err) if finite else MISSING_ERROR_DEG,
         "in_band": 1.0 if finite and err <= IN_BAND_DEG else 0.0,
         "terminated": 1.0 if terminated else 0.0,
@@ -61,8 +66,19 @@ def reward_terms(
         "standoff": abs(standoff - cfg.standoff_m) if np.isfinite(standoff) else cfg.standoff_m,
         "operator_tracking": lateral + roll,
     }
+    if cfg.reward.below_band != 0.0:  # an option, off by default: the default info unchanged
+        terms["below_band"] = below_band_term(float(err)) if finite else 0.0
+    return terms
+
+
+def below_band_term(error_deg: float) -> float:
+    """0 at the band's edge (and outside it), rising linearly to 1 at ``BELOW_BAND_FLOOR_DEG``
+    and under (``RewardWeights.below_band``)."""
+    span = IN_BAND_DEG - BELOW_BAND_FLOOR_DEG
+    return float(np.clip((IN_BAND_DEG - error_deg) / span, 0.0, 1.0))
 
 
 def weighted_sum(terms: dict[str, float], weights: RewardWeights) -> float:
-    """sum(weight[k] * term[k]) over the fields of ``RewardWeights``."""
-    return float(sum(getattr(weights, f.name) * terms[f.name] for f in fields(weights)))
+    """sum(weight[k] * term[k]) over the fields of ``RewardWeights`` (a term left out, as
+    ``below_band`` is when its weight is 0, counts 0)."""
+    return float(sum(getattr(weights, f.name) * terms.get(f.name, 0.0) for f in fields(weights)))
