@@ -7,10 +7,10 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
+from inspect_env.core.errors import ConfigError
 from inspect_env.envs.config import EnvConfig, RewardWeights
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.metrics import BAND_DEG
-from inspect_env.core.errors import ConfigError
 from inspect_env.envs.rewards import (
     BELOW_BAND_FLOOR_DEG,
     IN_BAND_DEG,
