@@ -131,3 +131,42 @@ def test_wrapper_spaces_and_steps(mode):
         assert env.observation_space.contains(obs) and np.isfinite(r)
     assert trunc
     env.close()
+
+
+@pytest.mark.parametrize("mode", ["direct", "residual"])
+def test_smooth_penalty_charges_the_change_of_the_policy_action(mode):
+    """``smooth_penalty`` (off by default) takes ``k |a_t - a_{t-1}|^2`` of the policy's action
+    off the reward, ``a_{-1} = 0`` after each reset; the env itself steps the same."""
+
+    def run(**options):
+        env = PolicyIO(
+            gym.make("InspectSurfaceLite-v1", perception_model="surrogate", max_episode_steps=9),
+            mode=mode,
+            **options,
+        )
+        rewards, penalties = [], []
+        for _ in range(2):  # the first action of each episode is charged against zero
+            env.reset(seed=3)
+            for a in ([0.5, -0.5], [0.5, -0.5], [-1.0, 2.0]):  # 2.0: clipped to the box
+                _, r, _, _, info = env.step(np.array(a, np.float32))
+                rewards.append(r)
+                penalties.append(info.get("smooth_penalty"))
+        env.close()
+        return np.array(rewards), penalties
+
+    plain, none = run()
+    assert none == [None] * 6
+    shaped, charged = run(smooth_penalty=2.0)
+    want = 2.0 * np.array([0.5, 0.0, 1.5**2 + 1.5**2] * 2)
+    np.testing.assert_allclose(charged, want)
+    np.testing.assert_allclose(plain - shaped, want, atol=1e-9)
+    both, _ = run(smooth_penalty=2.0, action_penalty=0.5)  # and |a_t|^2: 0.5, 0.5, 2 (clipped)
+    np.testing.assert_allclose(plain - both, want + 0.5 * np.array([0.5, 0.5, 2.0] * 2), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["smooth_penalty", "action_penalty"])
+def test_shaping_penalties_are_checked_and_off_by_default(name):
+    assert getattr(PolicyIOConfig(), name) == 0.0
+    for bad in (-1.0, float("nan"), "1"):
+        with pytest.raises(ConfigError, match=name):
+            PolicyIOConfig(**{name: bad})

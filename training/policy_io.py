@@ -102,6 +102,13 @@ class PolicyIOConfig:
         coarse_deg, fine_deg: error scales [deg] of ``error_coarse`` and ``error_fine``.
         fine_clip: clip of ``error_fine`` (in units of ``fine_deg``).
         residual: ``ResidualConfig`` fields (mode ``residual`` only).
+        smooth_penalty: training only, 0 (off) by default: the reward loses ``smooth_penalty *
+            |a_t - a_{t-1}|^2`` of the policy's action (clipped to its box; ``a_{-1} = 0``), so
+            a policy whose output jumps from step to step pays for it (SAC's residual jitter
+            made the servo overshoot, issue 26). A saved policy acts the same with any value.
+        action_penalty: training only, 0 (off) by default: the reward loses ``action_penalty *
+            |a_t|^2`` (clipped), a pull towards the zero residual where the critic has nothing
+            to say (a stray constant residual holds the camera off the normal).
     """
 
     mode: str = "direct"
@@ -113,6 +120,8 @@ class PolicyIOConfig:
     fine_deg: float = 1.0
     fine_clip: float = 5.0
     residual: Mapping[str, Any] = field(default_factory=dict)
+    smooth_penalty: float = 0.0
+    action_penalty: float = 0.0
 
     def __post_init__(self) -> None:
         require(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
@@ -126,6 +135,12 @@ class PolicyIOConfig:
             require(
                 isinstance(value, int | float) and math.isfinite(value) and value > 0,
                 f"PolicyIOConfig.{name} must be a finite number > 0, got {value!r}",
+            )
+        for name in ("smooth_penalty", "action_penalty"):
+            value = getattr(self, name)
+            require(
+                isinstance(value, int | float) and math.isfinite(value) and value >= 0,
+                f"PolicyIOConfig.{name} must be a finite number >= 0, got {value!r}",
             )
         require(
             self.mode == "residual" or not self.residual,
@@ -281,18 +296,28 @@ class PolicyIO(gym.Wrapper):
         super().__init__(inner)
         self.observation_space = observation_space(self.io)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.io.action_size,), np.float32)
+        self._last_action = np.zeros(self.io.action_size)
 
     def _obs(self, obs: Mapping[str, NDArray]) -> NDArray[np.float32]:
         return policy_observation(obs, self.io, obs.get(BASE_KEY))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)
+        self._last_action = np.zeros(self.io.action_size)
         return self._obs(obs), info
 
     def step(self, action):
+        policy_action = action
         if self.io.mode == "direct":
             action = direct_action(action, self.io)
         else:
             action = residual_action(action, self.io)
         obs, reward, terminated, truncated, info = self.env.step(action)
+        if self.io.smooth_penalty > 0 or self.io.action_penalty > 0:  # training-only shaping
+            a = np.clip(np.asarray(policy_action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+            smooth = self.io.smooth_penalty * float(np.sum((a - self._last_action) ** 2))
+            size = self.io.action_penalty * float(np.sum(a**2))
+            self._last_action = a
+            info.update(smooth_penalty=smooth, action_penalty=size)
+            reward = float(reward) - smooth - size
         return self._obs(obs), reward, terminated, truncated, info
