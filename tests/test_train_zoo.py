@@ -353,3 +353,31 @@ def test_a_first_round_option_without_first_round_says_how(tmp_path, capsys):
     assert "add --first-round" in err and not (tmp_path / "o").exists()
     assert train.main(["--no-such-flag"]) == 2
     assert "unrecognized arguments: --no-such-flag" in capsys.readouterr().err
+
+
+def test_a_file_callback_runs_and_a_burn_in_holds_the_zero_residual(tmp_path):
+    """rl-zoo3's ``callback`` key: ``CriticBurnIn`` from the file holds the SAC actor at its
+    zero residual for its ``burn_in`` steps (here the whole run) while the critics learn."""
+    from stable_baselines3 import SAC
+
+    data = zoo.read_yaml(HP / "sac_residual.yml")
+    data["InspectSurfaceLite-v1"]["callback"] = [
+        {"inspect_env.training.callbacks.CriticBurnIn": {"burn_in": 10_000}}
+    ]
+    import yaml
+
+    path = tmp_path / "sac_burn_in.yml"
+    path.write_text(yaml.safe_dump(data))
+    argv = ["--config", str(path), "--seed", "3", "--timesteps", "256", "--n-envs", "2",
+            "--eval-every", "256", "--eval-episodes", "1", "--eval-s", "0.3",
+            "--out", str(tmp_path), "--name", "tiny",
+            "--hyperparams", *TINY["sac"], "learning_starts:0"]  # fmt: skip
+    assert train.main(argv) == 0
+    model = SAC.load(tmp_path / "seed3" / "tiny.zip", device="cpu")
+    assert model.num_timesteps == 256  # trained (critics from step 1)
+    obs = np.stack([model.observation_space.sample() for _ in range(8)])
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], 0.0)
+    data["InspectSurfaceLite-v1"]["callback"] = ["inspect_env.training.callbacks.NoSuch"]
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError, match="callback 'inspect_env.training.callbacks.NoSuch'"):
+        zoo.load_hyperparams(path, "InspectSurfaceLite-v1", "sac")

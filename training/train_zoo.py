@@ -416,7 +416,8 @@ def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> 
         model = build_model(args, hp, venv, seed)
         evaluate = evaluator(args, hp, run_config)
         harness = HarnessFromZero(steps, args.eval_every, out, run_config, evaluate)
-        model.learn(steps, callback=[harness])
+        extra = [cls(**kwargs) for cls, kwargs in zoo.callbacks(hp)]  # the file's, first
+        model.learn(steps, callback=[*extra, harness])
     finally:
         venv.close()
     path = out / f"{args.name}.zip"

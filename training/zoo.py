@@ -34,6 +34,7 @@ ZOO_KEYS = (
 # What we support of them (the others are valid rl-zoo3 keys, but not used by our files).
 SUPPORTED_ZOO_KEYS = (
     "n_timesteps", "n_envs", "policy", "normalize", "env_kwargs", "env_wrapper", "policy_kwargs",
+    "callback",
 )  # fmt: skip
 SCHEDULED = ("learning_rate", "clip_range")
 
@@ -111,6 +112,7 @@ def load_hyperparams(
         if isinstance(hp.get(key), str):
             hp[key] = parse_expression(hp[key], key)
     wrappers(hp)  # check the wrapper spec now
+    callbacks(hp)  # and the callbacks
     return hp
 
 
@@ -152,31 +154,37 @@ def _value(node: ast.AST, what: str, text: str) -> Any:
     )
 
 
-def _import(name: str) -> Any:
+def _import(name: str, key: str = "env_wrapper") -> Any:
     module, _, attr = name.rpartition(".")
     try:
         return getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError, ValueError) as exc:
-        raise ConfigError(f"env_wrapper {name!r} cannot be imported: {exc}") from None
+        raise ConfigError(f"{key} {name!r} cannot be imported: {exc}") from None
 
 
-def wrappers(hp: dict[str, Any]) -> list[tuple[Any, dict[str, Any]]]:
-    """``[(class, kwargs), ...]`` of the ``env_wrapper`` entry, in rl-zoo3's forms."""
-    spec = hp.get("env_wrapper")
+def wrappers(hp: dict[str, Any], key: str = "env_wrapper") -> list[tuple[Any, dict[str, Any]]]:
+    """``[(class, kwargs), ...]`` of the ``env_wrapper`` entry (or ``key``), in rl-zoo3's
+    forms."""
+    spec = hp.get(key)
     if spec is None:
         return []
     out: list[tuple[Any, dict[str, Any]]] = []
     for item in spec if isinstance(spec, list) else [spec]:
         if isinstance(item, str):
-            out.append((_import(item), {}))
+            out.append((_import(item, key), {}))
         elif isinstance(item, dict) and len(item) == 1:
             name, kwargs = next(iter(item.items()))
-            out.append((_import(name), dict(kwargs or {})))
+            out.append((_import(name, key), dict(kwargs or {})))
         else:
-            raise ConfigError(
-                f"env_wrapper: expected 'module.Class' or {{name: kwargs}}, got {item}"
-            )
+            raise ConfigError(f"{key}: expected 'module.Class' or {{name: kwargs}}, got {item}")
     return out
+
+
+def callbacks(hp: dict[str, Any]) -> list[tuple[Any, dict[str, Any]]]:
+    """``[(class, kwargs), ...]`` of the ``callback`` entry (rl-zoo3's forms, as
+    ``env_wrapper``): SB3 callbacks given to ``learn``, e.g.
+    ``inspect_env.training.callbacks.CriticBurnIn: {burn_in: 10000}``."""
+    return wrappers(hp, "callback")
 
 
 def wrapper_options(hp: dict[str, Any], cls: Any) -> dict[str, Any] | None:
