@@ -1,10 +1,12 @@
-# SAC residual on the admittance law from a zero residual (issue 14): no behaviour cloning,
-# no frozen actor. rl-zoo3 format: python -m rl_zoo3.train --algo sac \
+# SAC residual on the admittance law from a zero residual (issues 14, 26): no behaviour cloning.
+# rl-zoo3 format: python -m rl_zoo3.train --algo sac \
 #   --env InspectSurfaceLite-v1 --gym-packages inspect_env --conf-file training/hyperparams/sac_residual.yml
 # (rl-zoo3 starts from random actor weights; inspect-env train zeroes the mean layer first.)
-# Why each choice: training/hyperparams/README.md.
+# Issue 26 (training/hyperparams/README.md): a critic burn-in (the first 5000 steps collected
+# by the zero residual itself, learning_starts 0, actor held) and two training-only penalties in
+# PolicyIO on the residual's change and size. Learns on 1 of 2 seeds so far (docs/rl.md).
 InspectSurfaceLite-v1:
-  n_timesteps: 40000
+  n_timesteps: 20000
   policy: MlpPolicy
   n_envs: 4
   env_kwargs:
@@ -16,13 +18,18 @@ InspectSurfaceLite-v1:
         residual:
           scale: 0.3
           fade_deg: 2.0
+        smooth_penalty: 0.5
+        action_penalty: 0.5
+  callback:
+    - inspect_env.training.callbacks.CriticBurnIn:
+        burn_in: 5000
   learning_rate: 0.0003
   buffer_size: 300000
   batch_size: 256
-  learning_starts: 2000
+  learning_starts: 0
   gamma: 0.99
   tau: 0.005
   train_freq: 1
   gradient_steps: 2
   ent_coef: auto_0.01
-  policy_kwargs: "dict(log_std_init=-3.0, net_arch=[64, 64])"
+  policy_kwargs: "dict(log_std_init=-2.0, net_arch=[64, 64])"
