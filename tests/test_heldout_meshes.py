@@ -79,7 +79,8 @@ def test_the_controller_aligns_on_a_heldout_part(name):
 
 @pytest.mark.slow
 def test_the_scanning_operator_stays_on_the_heldout_duck():
-    """part-scan on the duck (scale 0.15), the curvature feed-forward policy, seeds 0-5 through
+    """part-scan on the duck (scale 0.15), the curvature feed-forward policy, seeds 0-2 (3
+    episodes, for the suite's 15 minutes; 25 s here on a quiet machine) through
     the evaluation's own episode path: every episode succeeds and the mean tracking error is at
     most 1 deg (the issue's part-scan level; docs/parts.md has the 12-episode figures: 12/12,
     0.53 deg)."""
@@ -92,7 +93,7 @@ def test_the_scanning_operator_stays_on_the_heldout_duck():
     )  # fmt: skip
     env, policy, scenario, n_steps = parallel._prepared(job)
     records = [harness.run_episode(env, policy, scenario, seed, n_steps, reference=False)[0]
-               for seed in range(6)]  # fmt: skip
+               for seed in range(3)]  # fmt: skip
     parallel.release_worker_cache()
     tracking = [r["tracking_error_deg"] for r in records]
     reasons = [r["termination_reason"] for r in records]

@@ -156,6 +156,7 @@ def test_batched_rotation_vectors_and_alignment_errors_equal_the_single_ones():
     [
         ({"perception_model": "surrogate"}, 4, 70),
         ({"raycast_method": "analytic"}, 2, 24),
+        ({"perception_model": "surrogate", "reward": {"below_band": 1.0}}, 3, 60),  # an option
     ],
 )
 def test_batched_finish_equals_the_per_env_path(kwargs, n, steps):
@@ -204,3 +205,31 @@ def test_batched_finish_falls_back_to_each_env_where_it_does_not_apply(kwargs):
         assert np.isfinite(rewards).all()
     finally:
         envs.close()
+
+
+def test_the_below_band_reward_option_batched_equals_the_per_env_path_where_it_pays():
+    """``reward={"below_band": w}`` (off by default): the batched finish computes the term as
+    ``rewards.below_band_term`` does, on episodes the paper's law takes well into the band."""
+    from inspect_env.controllers.policy import AdmittancePolicy
+
+    kw = {"perception_model": "surrogate", "reward": {"below_band": 1.0}}
+    fast = InspectSurfaceVectorEnv(2, max_episode_steps=300, include_depth=False, **kw)
+    slow = InspectSurfaceVectorEnv(
+        2, max_episode_steps=300, include_depth=False, batched_finish=False, **kw
+    )
+    policies = [AdmittancePolicy() for _ in range(2)]
+    try:
+        _same(fast.reset(seed=3), slow.reset(seed=3), "reset")
+        paid = 0.0
+        for k in range(270):
+            obs = fast.observations
+            a = np.stack(
+                [p.act({key: v[j] for key, v in obs.items()}) for j, p in enumerate(policies)]
+            )
+            got, want = fast.step_envs(a.astype(np.float32)), slow.step_envs(a.astype(np.float32))
+            _same(got, want, f"step_envs {k}")
+            paid = max(paid, *(info["reward_terms"]["below_band"] for info in got[-1]))
+        assert paid > 0.5  # the term's non-zero branch was compared, not only its zeros
+    finally:
+        fast.close()
+        slow.close()

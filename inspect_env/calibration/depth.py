@@ -163,6 +163,10 @@ def _from_bag(path: Path) -> tuple[NDArray[np.uint16], float, Intrinsics, None, 
     cfg, pipe = rs.config(), rs.pipeline()
     try:
         cfg.enable_device_from_file(str(path), repeat_playback=False)
+        # Not in real time, before it starts: a playback started in real time drops the frames
+        # its reader is late for, and set after pipe.start it came too late for the first ones
+        # (a loaded CI machine read 8 of the first 10). resolve() opens the device start uses.
+        cfg.resolve(rs.pipeline_wrapper(pipe)).get_device().as_playback().set_real_time(False)
         profile = pipe.start(cfg)
     except RuntimeError as exc:
         raise DepthCalibrationError(f"{path}: not a readable {kind} ({exc})") from exc
@@ -172,7 +176,8 @@ def _from_bag(path: Path) -> tuple[NDArray[np.uint16], float, Intrinsics, None, 
         model = device.get_info(name) if device.supports(name) else None
         if model is not None and "D405" not in model:
             raise DepthCalibrationError(f"{path}: recorded with camera {model!r}, not a D405")
-        device.as_playback().set_real_time(False)
+        if device.as_playback().is_real_time():  # the device start opened is not resolve's
+            raise DepthCalibrationError(f"{path}: the {kind} could not be played frame by frame")
         try:
             stream = profile.get_stream(rs.stream.depth).as_video_stream_profile()
         except RuntimeError as exc:
