@@ -22,6 +22,7 @@ from dataclasses import fields
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from inspect_env.envs.config import EnvConfig, RewardWeights
 from inspect_env.scene.truth import AxisTruth
@@ -67,15 +68,17 @@ def reward_terms(
         "operator_tracking": lateral + roll,
     }
     if cfg.reward.below_band != 0.0:  # an option, off by default: the default info unchanged
-        terms["below_band"] = below_band_term(float(err)) if finite else 0.0
+        terms["below_band"] = float(below_band_term(err))
     return terms
 
 
-def below_band_term(error_deg: float) -> float:
-    """0 at the band's edge (and outside it), rising linearly to 1 at ``BELOW_BAND_FLOOR_DEG``
-    and under (``RewardWeights.below_band``)."""
+def below_band_term(error_deg: ArrayLike) -> NDArray[np.float64]:
+    """0 at the band's edge (and outside it, and where the error is not finite), rising
+    linearly to 1 at ``BELOW_BAND_FLOOR_DEG`` and under (``RewardWeights.below_band``); per
+    element, so the batched env (``vector_batch``) computes it the same way."""
+    e = np.asarray(error_deg, dtype=float)
     span = IN_BAND_DEG - BELOW_BAND_FLOOR_DEG
-    return float(np.clip((IN_BAND_DEG - error_deg) / span, 0.0, 1.0))
+    return np.where(np.isfinite(e), np.clip((IN_BAND_DEG - e) / span, 0.0, 1.0), 0.0)
 
 
 def weighted_sum(terms: dict[str, float], weights: RewardWeights) -> float:

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from inspect_env.core.frames import alignment_error, matrix_to_rotvec
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.observation import flat_layout
-from inspect_env.envs.rewards import BELOW_BAND_FLOOR_DEG, IN_BAND_DEG, MISSING_ERROR_DEG
+from inspect_env.envs.rewards import IN_BAND_DEG, MISSING_ERROR_DEG, below_band_term
 from inspect_env.scene.truth import axis_truths
 from inspect_env.sensing.sim_d405 import Frame, estimate_raycast_batch
 
@@ -219,9 +219,7 @@ class BatchedFinish:
         weights = self._w[rows]
         k_below = self._reward_names.index("below_band")
         if np.any(weights[:, k_below] != 0.0):  # an option: in the info only when weighted
-            span = IN_BAND_DEG - BELOW_BAND_FLOOR_DEG  # rewards.below_band_term, per row
-            below = np.clip((IN_BAND_DEG - error_deg) / span, 0.0, 1.0)
-            terms["below_band"] = np.where(finite, below, 0.0)
+            terms["below_band"] = below_band_term(error_deg)
         total: Any = 0
         for k, name in enumerate(self._reward_names):  # rewards.weighted_sum: a term left
             total = total + weights[:, k] * terms.get(name, 0.0)  # out counts 0
