@@ -102,15 +102,19 @@ def _run(
     estimator: str = "raw",
     operator: Any = None,
     controller_kw: dict[str, Any] | None = None,
+    watchdog_hz: float = 2.0,
 ) -> Run:
     """Twin + bridge on 127.0.0.(30+k); ``during(twin, camera)`` runs in a thread 1 s in;
-    ``controller_kw``: more ``ControllerConfig`` fields of the twin."""
+    ``controller_kw``: more ``ControllerConfig`` fields of the twin. The RTDE watchdog is
+    armed at ``watchdog_hz``: 2 Hz unless a test is about the arm's 10 Hz, because a shared CI
+    machine pauses the whole process for 80-170 ms now and then (docs/deploy.md, Stalls),
+    which at 10 Hz ends a run that tests something else (CI's stop 30: a Remote Control test)."""
     log = io.StringIO()
     t_fault = [float("nan"), float("nan")]
     factory = functools.partial(MujocoTwinBackend, SCENE)
     controller = ControllerConfig(serial_number=twin_serial(SCENE), **(controller_kw or {}))
     with TwinProcess(host=_host(k), backend_factory=factory, controller_config=controller) as twin:
-        arm = RtdeArm(_host(k), RtdeArmConfig(dry_run=dry_run)).connect()
+        arm = RtdeArm(_host(k), RtdeArmConfig(dry_run=dry_run, watchdog_hz=watchdog_hz)).connect()
         camera = TwinCamera(SCENE, lambda: arm.read().q)
         camera.check_scene(_host(k))
         env = RealInspectEnv(
@@ -355,15 +359,18 @@ def test_a_stalled_policy_gets_a_speed_stop_within_the_watchdog_period() -> None
 
 class _StallingOperator(ProgrammaticOperator):
     """Blocks the bridge's own loop (the observation reads the operator) once, at call ``at``,
-    for ``stall_s``: a stall of the bridge process, as a loaded machine gives one."""
+    for ``stall_s``: a stall of the bridge process, as a loaded machine gives one;
+    ``before()``, if given, is called as the stall begins."""
 
-    def __init__(self, at: int, stall_s: float) -> None:
+    def __init__(self, at: int, stall_s: float, before: Callable[[], None] | None = None) -> None:
         super().__init__()
-        self.at, self.stall_s, self.k = at, stall_s, 0
+        self.at, self.stall_s, self.k, self.before = at, stall_s, 0, before
 
     def command(self, now_s: float | None = None) -> np.ndarray:
         self.k += 1
         if self.k == self.at:
+            if self.before is not None:
+                self.before()
             time.sleep(self.stall_s)
         return super().command(now_s)
 
@@ -379,7 +386,7 @@ def test_a_stop_whose_speedstop_outlasts_the_watchdog_is_named_by_its_own_reason
     operator = ScanningOperator(OperatorConfig(kind="scan", speed_mps=0.02), seed=3)
     run = _run(
         41, AdmittancePolicy(), 6.0, lambda tw, cam: cam.inject("zero"), operator=operator,
-        controller_kw={"rest_tol": 1e-7},
+        controller_kw={"rest_tol": 1e-7}, watchdog_hz=10.0,
     )  # fmt: skip
     stop = _first(run.records, "perception_lost")
     assert stop["sent"]["kind"] == "speedStop"
@@ -405,7 +412,7 @@ def test_the_loop_runs_on_a_frozen_heap_and_thaws_it_after() -> None:
 
 
 def test_a_stall_of_the_bridge_itself_is_named_with_its_length_not_blamed_on_the_pendant() -> None:
-    run = _run(27, AdmittancePolicy(), 5.0, operator=_StallingOperator(30, 0.4))
+    run = _run(27, AdmittancePolicy(), 5.0, operator=_StallingOperator(30, 0.4), watchdog_hz=10.0)
     message = run.result.message
     assert run.result.exit_code == EXIT_SAFETY and run.result.reason == "bridge_stalled", message
     assert "the bridge process stalled for 0.4" in message and "pendant" not in message
@@ -674,6 +681,21 @@ def test_leaving_remote_control_stops_the_run() -> None:
     assert run.final is not None and run.final.is_at_rest(2e-3)
 
 
+def test_leaving_remote_control_is_named_as_such_even_right_after_a_stall_of_the_bridge() -> None:
+    """The pendant's switch to Local control during a stall of the bridge: the controller's
+    dashboard says why the program stopped, so the stall is not blamed (CI had one 80 ms gap
+    just before this test's Remote Control change and named the run ``bridge_stalled``)."""
+    hook: list[Callable[[], None]] = []  # filled by ``during`` at 1 s; the stall is at 2 s
+    operator = _StallingOperator(60, 0.4, lambda: hook[0]())
+    run = _run(42, AdmittancePolicy(), 5.0, lambda tw, cam: hook.append(tw.leave_remote_control),
+               operator=operator)  # fmt: skip
+    message = run.result.message
+    assert next(r for r in run.records if r.get("event") == "stall")["gap_s"] >= 0.4
+    assert run.result.exit_code == EXIT_SAFETY and run.result.reason == "program_stopped", message
+    assert "the robot left Remote Control" in message and "a stall came just before" in message
+    assert run.stop_reason == "left Remote Control"
+
+
 def test_a_dashboard_that_refuses_or_stays_mute_is_refused_before_any_motion(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
@@ -695,7 +717,10 @@ def test_a_dashboard_that_refuses_or_stays_mute_is_refused_before_any_motion(
 
 
 def test_camera_frames_that_stop_hold_the_arm_then_stop_it() -> None:
-    run = _run(20, AdmittancePolicy(), 5.0, lambda tw, cam: cam.inject("stop"))
+    # At the arm's 10 Hz: at 2 Hz the twin's blocking speedStop (stale frame) runs its full
+    # 0.5 s, for it waits on the actual TCP speed under 1e-4 m/s (a real arm's returns with
+    # its ramp, in tens of ms), and the camera-lost stop comes past this test's bar.
+    run = _run(20, AdmittancePolicy(), 5.0, lambda tw, cam: cam.inject("stop"), watchdog_hz=10.0)
     assert run.result.exit_code == EXIT_SAFETY and run.result.reason == "camera_lost"
     assert "camera" in run.result.message
     holds = [r for r in _cycles(run.records) if "camera" in r]

@@ -96,7 +96,7 @@ def test_calibrate_servo_on_a_recorded_excitation_run_of_the_twin(tmp_path: Path
     """End to end: the twin plays the injected servo, the bridge records an excitation run,
     the fit recovers it. On a loaded PC some axes are left out (their timing jitters)."""
     pytest.importorskip("rtde_control")
-    from inspect_env.real.arm import RtdeArm
+    from inspect_env.real.arm import RtdeArm, RtdeArmConfig
     from inspect_env.real.bridge import EXIT_OK, Bridge
     from inspect_env.real.env import RealInspectEnv
     from inspect_env.real.recorder import BridgeRecorder
@@ -109,7 +109,9 @@ def test_calibrate_servo_on_a_recorded_excitation_run_of_the_twin(tmp_path: Path
     controller = ControllerConfig(serial_number=twin_serial(scene))
     policy = ExcitationPolicy(1 / 30, ExcitationConfig(segment_s=3.0))
     with TwinProcess(host=host, backend_factory=factory, controller_config=controller):
-        arm = RtdeArm(host).connect()
+        # The watchdog at 2 Hz: this test identifies the servo (test_bridge.py tests the
+        # arm's 10 Hz); a CI host paused the loop 91 ms once, which at 10 Hz ended the run.
+        arm = RtdeArm(host, RtdeArmConfig(watchdog_hz=2.0)).connect()
         camera = TwinCamera(scene, lambda: arm.read().q).start()
         env = RealInspectEnv(arm, camera)
         recorder = BridgeRecorder(tmp_path / "rec", env, {"accel": 1.0})

@@ -5,6 +5,12 @@ no safety stop, the resident memory of the bridge's process grows by less than 1
 the first 30 s, the control period's p99 is within 20 % of 1/30 s, and the recording holds
 every cycle the log holds.
 
+The period bar is on what the bridge adds: a bare process beside it sleeps to the same 30 Hz
+deadlines for the same minutes (``_REFERENCE``), and whatever its own p99 period exceeds 1/30 s
+by, the host's doing, is added to the bar. On a quiet PC that is a fraction of a millisecond;
+a CI run on a slow day measured the bridge's p99 at 41.8 ms (bar 40.0) with nothing of its
+own to blame (the same commit passed an hour earlier).
+
 ``INSPECT_ENV_SOAK_WATCHDOG_HZ`` sets the RTDE watchdog the bridge arms (default 2 Hz, 0.5 s):
 in the suite a shared CI machine descheduled the whole process for 0.17 s once in 5141 cycles
 (session 4's CI run), a stall the bridge names correctly (tests/test_bridge.py tests that) but
@@ -19,6 +25,8 @@ from __future__ import annotations
 import functools
 import json
 import os
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -28,6 +36,20 @@ import pytest
 
 SOAK_S = float(os.environ.get("INSPECT_ENV_SOAK_S", "180"))
 WATCHDOG_HZ = float(os.environ.get("INSPECT_ENV_SOAK_WATCHDOG_HZ", "2"))
+
+
+# A bare 30 Hz sleeper for SOAK_S seconds; prints its periods' p99 [s] (see the docstring).
+_REFERENCE = """
+import sys, time
+import numpy as np
+period, end = 1 / 30, time.monotonic() + float(sys.argv[1])
+stamps, nxt = [], time.monotonic()
+while nxt < end:
+    nxt += period
+    time.sleep(max(0.0, nxt - time.monotonic()))
+    stamps.append(time.monotonic())
+print(float(np.percentile(np.diff(stamps), 99)))
+"""
 
 
 def _rss_mb() -> float:
@@ -77,9 +99,18 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         env = RealInspectEnv(arm, camera, operator)
         recorder = BridgeRecorder(tmp_path / "rec", env, {"accel": 1.0})
         threading.Thread(target=sample_memory, daemon=True).start()
+        reference = subprocess.Popen(
+            [sys.executable, "-c", _REFERENCE, str(SOAK_S)], stdout=subprocess.PIPE, text=True
+        )
         with log_path.open("w") as log:
             result = Bridge(env, AdmittancePolicy(), log, SOAK_S, recorder).run()
         done.set()
+        try:
+            host_p99 = float(reference.communicate(timeout=30)[0])
+        except subprocess.TimeoutExpired:  # the bridge ended early: its assertion says why
+            reference.kill()
+            reference.communicate()
+            host_p99 = float("nan")
     records = [json.loads(x) for x in log_path.read_text().splitlines()]
     cycles = [r for r in records if "cycle" in r]
     period = np.diff([r["mono_s"] for r in cycles])
@@ -95,10 +126,11 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         f"gaps over 75 ms {int(np.sum(period > 0.075))}, RSS {settled[0]:.1f} -> "
         f"{max(settled):.1f} MB (+{growth:.1f}), recording {len(rec)} cycles "
         f"{rec.end['bytes'] / 1e6:.1f} MB, write p99 {rec.end['write_ms_p99']} ms, "
-        f"dropped {rec.end['dropped']}"
+        f"dropped {rec.end['dropped']}; a bare 30 Hz sleeper beside it: p99 "
+        f"{host_p99 * 1e3:.1f} ms"
     )
     assert result.exit_code == EXIT_OK, result.message
     assert not stops
     assert growth < 10.0
-    assert np.percentile(period, 99) <= 1.2 / 30
+    assert np.percentile(period, 99) <= 1.2 / 30 + max(0.0, host_p99 - 1 / 30)
     assert rec.complete and len(rec) == len(cycles) and rec.end["dropped"] == 0

@@ -81,6 +81,12 @@ class ArmBackend(ABC):
         thread, for the recorder's dense samples; None where the backend has none."""
         return None
 
+    def program_stop_cause(self) -> str | None:
+        """Why the control program stopped, where the controller can say (asked once, after
+        a stop; bounded in time): "left Remote Control" when the pendant was switched to
+        Local control, else None (a pendant stop and the RTDE watchdog look the same)."""
+        return None
+
     @abstractmethod
     def read(self) -> ArmReading:
         """The arm's state now; never blocks."""
@@ -334,6 +340,13 @@ class RtdeArm(ArmBackend):
             return float(r.getTimestamp()), np.array(r.getActualTCPSpeed(), dtype=float)
         except RuntimeError:
             return None
+
+    def program_stop_cause(self) -> str | None:
+        try:  # the dashboard server answers on its own socket, beside a stopped program
+            (remote,) = dashboard_query(self.host, ["is in remote control"], 1.0)
+        except OSError:
+            return None
+        return "left Remote Control" if remote.strip().lower() == "false" else None
 
     def _call(self, fn: Callable[[], Any], what: str) -> Any:
         if self.dead_reason:

@@ -376,6 +376,18 @@ class Bridge:
 
     def _fatal(self, decision: Decision) -> BridgeResult:
         stall = self.stall
+        if decision.reasons[0] is Reason.PROGRAM_STOPPED:
+            cause = self.env.arm.program_stop_cause()  # the controller's word beats timing
+            if cause == "left Remote Control":
+                message = (
+                    f"stopped: {decision.message}: the robot left Remote Control (the pendant "
+                    "was switched to Local control), which stopped the program. Switch it back "
+                    "to Remote Control (Settings > System > Remote Control), then start the "
+                    "bridge again"
+                )
+                if stall is not None and time.monotonic() - stall.ended_s < STALL_BLAME_S:
+                    message += f" (a stall came just before: {stall.describe(self.watchdog_s)})"
+                return self._result(EXIT_SAFETY, message, decision.reasons[0].value)
         if stall is not None and time.monotonic() - stall.ended_s < STALL_BLAME_S:
             stop = self._stop_call
             if (
