@@ -6,7 +6,8 @@ camera poses (``EpisodeTrace.pose_world_cam``) are taken into the part's frame
 D405's full frame, within its depth range, front-facing, unoccluded, at an incidence under the
 limit (30 deg by default: stereo matching and lateral sampling within about 15 % of head-on,
 see ``scene.coverage``). The eligible faces are the camera-facing skin
-(``camera_facing_faces`` with the world's up in the part's frame), faces split to 1 cm edges
+(``camera_facing_faces`` with the world's up in the part's frame: the start sampler's facing
+rule, clear along the normal for the standoff), faces split to 1 cm edges
 first (``subdivide``: a coarse CAD facet would count whole or not at all). The record gains
 ``coverage_in_spec`` (area fraction), ``coverage_seen`` and ``coverage_per_min``.
 

@@ -184,6 +184,33 @@ def test_camera_facing_faces_drop_undersides_and_what_lies_beneath():
     np.testing.assert_array_equal(mask, expected.astype(bool))
 
 
+def _turned(mesh, rotvec, shift=(0.0, 0.0, 0.0)):
+    R = rotvec_to_matrix(np.asarray(rotvec, float))
+    return mesh[0] @ R.T + np.asarray(shift), mesh[1]
+
+
+def test_camera_facing_faces_follow_the_start_samplers_rules_walls_included():
+    """The eligible skin is where starts are drawn (part_start): a vertical wall counts, a
+    face down to 30 deg below the horizon counts, steeper does not, and a face whose normal
+    meets the part within the standoff (a pocket's walls 0.1 m apart) does not."""
+    tilt = lambda deg: [0.0, math.radians(90.0 + deg), 0.0]  # noqa: E731 (normal +z -> +x, then down)
+    wall = _turned(plate(half=0.02, n=5), tilt(0.0))
+    down20 = _turned(plate(half=0.02, n=5), tilt(20.0), (1.0, 0.0, 0.0))
+    down40 = _turned(plate(half=0.02, n=5), tilt(40.0), (2.0, 0.0, 0.0))
+    pocket_a = _turned(plate(half=0.02, n=5), tilt(0.0), (3.0, 0.0, 0.0))  # faces +x
+    pocket_b = _turned(plate(half=0.02, n=5), [0.0, -math.pi / 2, 0.0], (3.1, 0.0, 0.0))  # -x
+    meshes = (wall, down20, down40, pocket_a, pocket_b)
+    v, f = merge(*meshes)
+    n = [len(m[1]) for m in meshes]
+    mask = camera_facing_faces(v, f)
+    expected = np.repeat([True, True, False, False, False], n)
+    np.testing.assert_array_equal(mask, expected)
+    far = camera_facing_faces(v, f, clearance_m=0.05)  # a camera 5 cm off fits in the pocket
+    np.testing.assert_array_equal(far, np.repeat([True, True, False, True, True], n))
+    with pytest.raises(ConfigError, match="clearance_m"):
+        camera_facing_faces(v, f, clearance_m=0.0)
+
+
 def test_summary_is_plain_numbers():
     v, f = plate()
     summary = scan_coverage(v, f, above(0.2)[None], K, DT_S).summary()

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 from inspect_env.core.constants import D405_IDEAL_RANGE_M
 from inspect_env.core.errors import ConfigError
 from inspect_env.core.intrinsics import Intrinsics
+from inspect_env.core.task import TASK
 
 F64 = NDArray[np.float64]
 DEFAULT_INCIDENCE_LIMIT_DEG = 30.0
@@ -205,22 +206,33 @@ class MeshRaycaster:
         return t, ids
 
 
+# The lowest a face's outward normal may point and still be inspected: 30 deg below the
+# horizon, the same rule the start sampler applies (``part_start.FACING_MIN_Z`` is this).
+FACING_MIN_UP = -math.sin(math.radians(30.0))
+
+
 def camera_facing_faces(
     vertices: F64,
     faces: NDArray[np.integer],
     up: tuple[float, float, float] = (0.0, 0.0, 1.0),
-    max_tilt_deg: float = 80.0,
+    clearance_m: float = TASK.standoff_m,
 ) -> NDArray[np.bool_]:
-    """Faces a camera above the part can inspect: normal within ``max_tilt_deg`` of ``up``
-    and nothing of the part above them along ``up`` (so a concave part's undercuts drop out)."""
+    """Faces a camera can be aligned on, by the rules the start sampler draws starts with: the
+    outward normal no lower than 30 deg below the horizon (``FACING_MIN_UP`` along ``up``), and
+    nothing of the part along that normal within ``clearance_m`` (the task's standoff: where
+    the aligned camera stands), so an underside, a face under an overhang and the inside of
+    a pocket narrower than the standoff drop out, and a vertical wall the sampler starts on
+    counts."""
+    if not (math.isfinite(clearance_m) and clearance_m > 0):
+        raise ConfigError(f"clearance_m must be > 0 m, got {clearance_m}")
     centroids, normals, _ = face_geometry(vertices, faces)
     up_dir = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    facing = normals @ up_dir >= math.cos(math.radians(max_tilt_deg))
+    facing = normals @ up_dir >= FACING_MIN_UP
     idx = np.flatnonzero(facing)
-    _, hit = MeshRaycaster(vertices, faces).first_hit(
-        centroids[idx] + 1e-6 * up_dir, np.broadcast_to(up_dir, (len(idx), 3))
+    t, hit = MeshRaycaster(vertices, faces).first_hit(
+        centroids[idx] + 1e-6 * normals[idx], normals[idx]
     )
-    facing[idx[hit >= 0]] = False
+    facing[idx[(hit >= 0) & (t <= clearance_m)]] = False
     return facing
 
 

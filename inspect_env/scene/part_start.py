@@ -57,6 +57,7 @@ from inspect_env.core.frames import rotvec_to_matrix
 from inspect_env.core.intrinsics import Intrinsics
 from inspect_env.perception.estimator import PerceptionConfig, default_roi, estimate_normal
 from inspect_env.scene.builder import TABLE_TOP_Z_M
+from inspect_env.scene.coverage import FACING_MIN_UP
 from inspect_env.scene.episode import (
     P_NOMINAL_WORLD,
     Episode,
@@ -70,7 +71,7 @@ from inspect_env.sensing.depth_noise import DepthNoiseConfig, apply_depth_noise
 from inspect_env.sensing.raycast import RoiRaycaster
 
 F = NDArray[np.float64]
-FACING_MIN_Z = -math.sin(math.radians(30.0))
+FACING_MIN_Z = FACING_MIN_UP  # 30 deg below the horizon; coverage's eligible skin uses it too
 WORKSPACE_MARGIN_M = 0.05
 TABLE_CLEARANCE_M = 0.05
 ROI_GRID = 5
