@@ -45,6 +45,15 @@ the learned curvature (``"moving"``, the default); with the camera still, on the
 per-frame estimate, as the paper's law does (there the fusion's averaging only delays the
 convergence, docs/scanning.md). ``"fused"`` and ``"raw"`` use one of them always.
 
+Tracking gain (``tracking_gain_per_s``, 0 = off by default; beyond the law): while the
+operator moves the camera along the surface and the fused surface is usable, a proportional
+tilt ``w_fb = k e`` on the error the law aligns on (the fused estimate now), about the
+surface point (``v += p x w_fb`` with ``p = (0, 0, s)``, the range now, so the point under the
+axis does not move), capped at ``max_tracking_radps``. The direct PPO policy's effective tilt
+gain, 1.3 1/s of error against the law's 0.5 (docs/scanning.md, "Why the direct policy tracks
+best"), is what this carries over; with the camera still it is off, so static scenes are the
+law's.
+
 Fall-back: no valid fused surface, fewer than ``min_fused_frames`` fused frames, or a
 curvature along the motion less certain than ``max_curvature_sigma_per_m`` (1 sigma): no
 feed-forward, and the law alone acts on the raw
@@ -63,7 +72,7 @@ from numpy.typing import NDArray
 from inspect_env.controllers.admittance import AdmittanceConfig
 from inspect_env.controllers.law_wrapper import AdmittanceWrapper
 from inspect_env.controllers.policy import Observation
-from inspect_env.core.config import require
+from inspect_env.core.config import check_options, option, require
 from inspect_env.core.frames import alignment_error, cross3, pose_to_T, skew
 from inspect_env.core.task import TASK
 from inspect_env.perception.estimator import NormalEstimate
@@ -98,6 +107,9 @@ class CurvatureConfig:
         error_source: "moving" (fused while the operator moves the camera along the surface,
             raw otherwise), "fused" (latency compensated) or "raw" (the observation's).
         fusion: the base-frame fusion's parameters (``SCAN_FUSION`` on its defaults).
+        tracking_gain_per_s: ``k`` of the tracking tilt ``w_fb = k e`` [1/s] while the
+            operator moves the camera (module docstring); 0 (off) by default.
+        max_tracking_radps: cap on ``|w_fb|`` [rad/s].
     """
 
     latency_frames: int = 1
@@ -110,8 +122,17 @@ class CurvatureConfig:
     standoff_gain_per_s: float = 1.0
     error_source: str = "moving"
     fusion: FusionConfig = field(default_factory=lambda: FusionConfig(**SCAN_FUSION))
+    # tracking gain while scanning (issue 26 item 3; off by default)
+    tracking_gain_per_s: float = option(
+        0.0, help="proportional tilt rate on the error while the operator moves (0: off)",
+        units="1/s", low=0.0, high=10.0,
+    )  # fmt: skip
+    max_tracking_radps: float = option(
+        0.1, help="cap on the tracking tilt rate", units="rad/s", low=0.0, low_open=True
+    )
 
     def __post_init__(self) -> None:
+        check_options(self)
         require(self.latency_frames >= 0, "latency_frames must be >= 0")
         require(self.feedforward_gain >= 0, "feedforward_gain must be >= 0")
         require(self.max_curvature_sigma_per_m > 0, "max_curvature_sigma_per_m must be > 0")
@@ -124,6 +145,13 @@ class CurvatureConfig:
             self.error_source in ERROR_SOURCES,
             f"error_source must be one of {ERROR_SOURCES}, got {self.error_source!r}",
         )
+
+
+# The tracking gain of ``--policy admittance-curvature-track``: the direct PPO's effective gain
+# (1.3 1/s), checked on scan seeds 0-9 against 2.5 and 4 1/s (caps 0.2, 0.3 rad/s: peak speed
+# 0.099 and 0.109 m/s, over v_max at 4), docs/scanning.md; ``admittance-curvature`` keeps it off.
+TRACKING_GAIN_PER_S = 1.3
+TRACKING_CAP_RADPS = 0.1
 
 
 # --- the geometry (pure functions) -------------------------------------------------------------
@@ -308,6 +336,8 @@ class CurvatureFeedforwardPolicy(AdmittanceWrapper):
         d_law = self.inner.config.d_m
         twist[0] -= (s - d_law) * twist[4]  # orbit about the pivot at the range now
         twist[1] += (s - d_law) * twist[3]
+        if self.cfg.tracking_gain_per_s > 0 and self._fused_error(obs):
+            twist += self._tracking_tilt(n, s)
         v, w = twist[:3], twist[3:]
         K = shape_operator_cam(fused.curvature_per_m, fused.B_base, R)
         w_ff, v_s = feedforward_rate(n, p, K, v, w, self.cfg.min_lever)
@@ -331,6 +361,16 @@ class CurvatureFeedforwardPolicy(AdmittanceWrapper):
         v_max = self.inner.config.v_max_mps
         return twist * (v_max / speed) if speed > v_max else twist
 
+    def _tracking_tilt(self, n: F, s: float) -> F:
+        """The tracking twist: ``w_fb = k e`` (capped) about the surface point at range ``s``
+        on the axis, ``e`` the error of the normal ``n`` (the law's input this step)."""
+        w_fb = self.cfg.tracking_gain_per_s * alignment_error(n)
+        w_fb[2] = 0.0
+        rate = float(np.linalg.norm(w_fb))
+        if rate > self.cfg.max_tracking_radps:
+            w_fb *= self.cfg.max_tracking_radps / rate
+        return np.concatenate([cross3(np.array([0.0, 0.0, s]), w_fb), w_fb])
+
     def _standoff_hold(self, n: F, p: F, s: float, twist: F, w_ff: F, obs: Observation) -> float:
         """``v_z`` to add so that the range stays at its reference (the operator's own
         motion along the axis sets the reference instead)."""
@@ -341,3 +381,14 @@ class CurvatureFeedforwardPolicy(AdmittanceWrapper):
             return 0.0
         rate = standoff_rate(n, p, twist[:3], twist[3:], w_ff)
         return rate + self.cfg.standoff_gain_per_s * (s - self._standoff_ref_m)
+
+
+def tracking_policy(
+    config: AdmittanceConfig | None = None, ctrl_dt_s: float = 1.0 / 30.0
+) -> CurvatureFeedforwardPolicy:
+    """``--policy admittance-curvature-track``: the curvature feed-forward with the tracking
+    gain on (``TRACKING_GAIN_PER_S``, ``TRACKING_CAP_RADPS``)."""
+    cfg = CurvatureConfig(
+        tracking_gain_per_s=TRACKING_GAIN_PER_S, max_tracking_radps=TRACKING_CAP_RADPS
+    )
+    return CurvatureFeedforwardPolicy(config, ctrl_dt_s, cfg)

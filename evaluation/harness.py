@@ -181,7 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="NAME|PATH.zip|module:attr",
         help="a named policy: admittance (the paper's law, default), admittance-curvature (the "
-        "curvature feed-forward for scanning), admittance-rangecal (experimental range "
+        "curvature feed-forward for scanning), admittance-curvature-track (it with the tracking "
+        "gain, docs/scanning.md), admittance-rangecal (experimental range "
         "calibration); a stable-baselines3 .zip (loading one "
         "runs pickled code: only files you trust) or any Policy object as module:attr. Give it "
         "more than once to evaluate several policies on the same seeds: each gets a subfolder "

@@ -60,7 +60,8 @@ def run_episode(policy, env, seed: int, n_steps: int) -> dict[str, np.ndarray]:
         u = np.asarray(obs["operator_cmd"], dtype=float)
         pose = np.asarray(info["T_base_cam_true"], dtype=float)
         R = rotvec_to_matrix(pose[3:6])
-        hit = pose[:3] + float(info["standoff_m"]) * R[:, 2] if info["in_view"] else np.full(3, np.nan)
+        hit = pose[:3] + float(info["standoff_m"]) * R[:, 2]
+        hit = hit if info["in_view"] else np.full(3, np.nan)
         rows.append([info["t_s"], info["error_deg"], *tw, *e, float(valid), *v_p, *u[:3], *hit])
         obs, _, terminated, _, info = env.step(a.astype(np.float32))
         if terminated:
@@ -150,9 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| policy | " + " | ".join(c[1] for c in COLS) + " |")
     print("|" + "---|" * (1 + len(COLS)))
     for name, rows in per.items():
-        cells = " | ".join(
-            f.format(float(np.nanmean([m[k] for _, m in rows]))) for k, _, f in COLS
-        )
+        cells = " | ".join(f.format(float(np.nanmean([m[k] for _, m in rows]))) for k, _, f in COLS)
         print(f"| {name.rsplit('/', 1)[-1]} | {cells} |")
     env.close()
     return 0

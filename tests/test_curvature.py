@@ -238,3 +238,45 @@ def test_with_a_still_operator_the_tilt_is_the_laws():
         a_law, a = law.act(obs), policy.act(obs)
         np.testing.assert_allclose(a[3:], a_law[3:], atol=1e-6)
     assert not np.any(policy.last_feedforward)
+
+
+# --- the tracking gain (issue 26 item 3; off by default) ---------------------------------------
+
+
+def _tilted_pair(gain: float, cmd, steps: int = 10):
+    """A camera 3 deg off the normal of a sphere, perfect perception, the same observation each
+    step; the actions of the policy without and with the tracking gain ``gain``."""
+    from inspect_env.core.frames import alignment_error
+
+    R, o = _camera("sphere", 0.2, False, 0.3, 3.0, 0.4)
+    n, p, _ = _perception("sphere", 0.2, False, R, o)
+    obs = _obs(n, p, R, o, np.asarray(cmd, dtype=float))
+    obs["error_cam"] = alignment_error(n).astype(np.float32)
+    off = CurvatureFeedforwardPolicy()
+    on = CurvatureFeedforwardPolicy(curvature=CurvatureConfig(tracking_gain_per_s=gain))
+    for _ in range(steps):
+        a_off, a_on = off.act(obs), on.act(obs)
+    scale = np.array([0.25] * 3 + [1.0] * 3)
+    return a_off.astype(float) * scale, a_on.astype(float) * scale, alignment_error(n), p
+
+
+def test_tracking_gain_is_a_tilt_about_the_surface_point():
+    """While the operator moves the camera the option adds w = k e (its tilt rate about the
+    camera's x/y, proportional to the error) and the orbit that keeps the point on the axis
+    still (v_P = v + w x p unchanged)."""
+    k = 1.3
+    tw_off, tw_on, e, p = _tilted_pair(k, [0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    dw = tw_on[3:] - tw_off[3:]
+    np.testing.assert_allclose(dw[:2], k * e[:2], rtol=0.02, atol=2e-4)
+    assert np.linalg.norm(dw[:2]) > 0.05  # 3 deg at 1.3 1/s: 0.068 rad/s
+    s = float(p[2])
+    v_p = lambda tw: tw[:3] + np.cross(tw[3:], [0.0, 0.0, s])  # noqa: E731
+    np.testing.assert_allclose(v_p(tw_on)[:2], v_p(tw_off)[:2], atol=2e-4)
+
+
+def test_tracking_gain_off_by_default_and_without_operator_motion():
+    assert CurvatureConfig().tracking_gain_per_s == 0.0
+    tw_off, tw_on, _, _ = _tilted_pair(1.3, np.zeros(6))
+    assert np.array_equal(tw_off, tw_on)
+    with pytest.raises(ConfigError, match="tracking_gain_per_s"):
+        CurvatureConfig(tracking_gain_per_s=-1.0)

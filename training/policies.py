@@ -436,7 +436,9 @@ class ModelPolicy:
         return compose_action(base, r, res, residual_gate(observation, res))
 
 
-NAMED_POLICIES = ("admittance", "admittance-rangecal", "admittance-curvature")
+NAMED_POLICIES = (
+    "admittance", "admittance-rangecal", "admittance-curvature", "admittance-curvature-track",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -463,6 +465,10 @@ def _named(spec: str) -> ResolvedPolicy:
         from inspect_env.controllers.curvature import CurvatureFeedforwardPolicy
 
         make = CurvatureFeedforwardPolicy
+    elif spec == "admittance-curvature-track":  # + the tracking gain (docs/scanning.md)
+        from inspect_env.controllers.curvature import tracking_policy
+
+        make = tracking_policy
     else:
         make = AdmittancePolicy
     return ResolvedPolicy(spec, make, spec, spec)
