@@ -278,3 +278,31 @@ def test_bad_train_flags_are_refused_before_anything_runs(flags, message, tmp_pa
     out = tmp_path / "never"
     assert train.main(["--first-round", *flags, "--out", str(out)]) == 2
     assert message in capsys.readouterr().err and not out.exists()
+
+
+def test_residual_on_the_curvature_base_with_zero_residual_is_that_controller() -> None:
+    """ResidualConfig.base picks the base controller (issue 26 item 3: a residual for scanning
+    on admittance-curvature-track); a zero residual executes that controller's action."""
+    from inspect_env.controllers.curvature import CurvatureFeedforwardPolicy, tracking_policy
+
+    kw = dict(preset="randomised", include_depth=False, operator={"kind": "scan"})
+    cfg = ResidualConfig(base="admittance-curvature-track", scale=0.3, bound=2.2)
+    env = ResidualWrapper(InspectSurfaceEnv(**kw), cfg)
+    assert isinstance(env.base, CurvatureFeedforwardPolicy)
+    assert env.base.cfg.tracking_gain_per_s > 0
+    ref_env = InspectSurfaceEnv(**kw)
+    base = tracking_policy(ctrl_dt_s=ref_env.cfg.ctrl_dt_s)
+    obs, _ = env.reset(seed=3)
+    ref_obs, _ = ref_env.reset(seed=3)
+    base.reset()
+    for _ in range(8):
+        a_ref = base.act(ref_obs)
+        obs, _, _, _, info = env.step(np.zeros(6, np.float32))
+        np.testing.assert_array_equal(
+            info["executed_action"], compose_action(a_ref, np.zeros(6), cfg)
+        )
+        ref_obs = ref_env.step(info["executed_action"])[0]
+    env.close()
+    ref_env.close()
+    with pytest.raises(InspectEnvError, match="base must be one of"):
+        ResidualConfig(base="curvature")

@@ -62,6 +62,7 @@ from inspect_env.training.policy_io import (
 from inspect_env.training.residual import (
     BASE_KEY,
     ResidualConfig,
+    base_policy,
     compose_action,
     residual_gate,
     residual_observation,
@@ -398,7 +399,8 @@ class ModelPolicy:
         ctrl_dt_s: float = 1.0 / 30.0,
     ) -> None:
         self.loaded = loaded
-        self.base = None if loaded.residual is None else AdmittancePolicy(controller, ctrl_dt_s)
+        res = loaded.residual
+        self.base = None if res is None else base_policy(res, controller, ctrl_dt_s)
         self._keys = tuple(getattr(loaded.model.observation_space, "spaces", ()))
 
     @property

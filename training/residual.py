@@ -48,6 +48,7 @@ DEFAULT_KEYS: tuple[str, ...] = (
     "normal_cam", "pivot_cam", "perception_valid", "perception_quality", "error_cam",
     "tcp_twist_base", "operator_cmd", "prev_action",
 )  # fmt: skip
+BASES = ("admittance", "admittance-curvature", "admittance-curvature-track")
 # tcp_pose_base is left out on purpose: the absolute base-frame pose says where the scene was
 # drawn, not how to align, and a policy keyed on it would not transfer to another set-up.
 
@@ -63,6 +64,9 @@ class ResidualConfig:
         w_max_radps: tilt-rate limit [rad/s] on the executed (w_x, w_y); default v_max / 0.3 m.
         keys: env observation keys the residual policy sees (``base_action`` is added).
         fade_deg: perceived error [deg] below which the residual fades out linearly; 0 = off.
+        base: the base controller, one of ``BASES`` (the named policies of ``inspect-env
+            eval``): the admittance law (default), or the curvature feed-forward for scanning
+            without or with its tracking gain (``controllers/curvature.py``).
     """
 
     scale: float = 0.2
@@ -71,8 +75,12 @@ class ResidualConfig:
     w_max_radps: float = TASK.w_tilt_max_radps
     keys: tuple[str, ...] = DEFAULT_KEYS
     fade_deg: float = 0.0
+    base: str = "admittance"
 
     def __post_init__(self) -> None:
+        require(
+            self.base in BASES, f"ResidualConfig.base must be one of {BASES}, got {self.base!r}"
+        )
         require(
             isinstance(self.fade_deg, int | float) and 0 <= self.fade_deg < 90,
             f"ResidualConfig.fade_deg must be in [0, 90) deg, got {self.fade_deg!r}",
@@ -104,6 +112,19 @@ class ResidualConfig:
         if "keys" in d:
             d["keys"] = tuple(d["keys"])
         return from_mapping(cls, d)
+
+
+def base_policy(
+    cfg: ResidualConfig, controller: AdmittanceConfig | None, ctrl_dt_s: float
+) -> AdmittancePolicy:
+    """A fresh base controller of ``cfg.base`` on ``controller`` at ``ctrl_dt_s`` [s]."""
+    if cfg.base == "admittance":
+        return AdmittancePolicy(controller, ctrl_dt_s)
+    from inspect_env.controllers.curvature import CurvatureFeedforwardPolicy, tracking_policy
+
+    if cfg.base == "admittance-curvature":
+        return CurvatureFeedforwardPolicy(controller, ctrl_dt_s)  # type: ignore[return-value]
+    return tracking_policy(controller, ctrl_dt_s)  # type: ignore[return-value]
 
 
 def limit_action(action: ArrayLike, cfg: ResidualConfig) -> NDArray[np.float32]:
@@ -167,8 +188,8 @@ def residual_observation(
 class ResidualWrapper(gym.Wrapper):
     """The env seen by a residual policy (spaces and composition: module docstring).
 
-    ``controller`` configures the base :class:`AdmittancePolicy` (the scenario's; nominal by
-    default), run at the env's control period.
+    ``controller`` configures the base controller (``ResidualConfig.base``: the admittance law
+    by default; the scenario's config, nominal by default), run at the env's control period.
     """
 
     def __init__(
@@ -185,7 +206,7 @@ class ResidualWrapper(gym.Wrapper):
                 "ResidualWrapper wraps an InspectSurfaceEnv (Dict observation, "
                 f"cfg.ctrl_dt_s), got {type(env.unwrapped).__name__}"
             )
-        self.base = AdmittancePolicy(controller, float(env_cfg.ctrl_dt_s))
+        self.base = base_policy(self.config, controller, float(env_cfg.ctrl_dt_s))
         b = self.config.bound
         self.action_space = gym.spaces.Box(-b, b, (6,), np.float32)
         self.observation_space = residual_observation_space(env.observation_space, self.config)
