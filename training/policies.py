@@ -62,6 +62,7 @@ from inspect_env.training.policy_io import (
 from inspect_env.training.residual import (
     BASE_KEY,
     ResidualConfig,
+    base_policy,
     compose_action,
     residual_gate,
     residual_observation,
@@ -398,7 +399,8 @@ class ModelPolicy:
         ctrl_dt_s: float = 1.0 / 30.0,
     ) -> None:
         self.loaded = loaded
-        self.base = None if loaded.residual is None else AdmittancePolicy(controller, ctrl_dt_s)
+        res = loaded.residual
+        self.base = None if res is None else base_policy(res, controller, ctrl_dt_s)
         self._keys = tuple(getattr(loaded.model.observation_space, "spaces", ()))
 
     @property
@@ -436,7 +438,9 @@ class ModelPolicy:
         return compose_action(base, r, res, residual_gate(observation, res))
 
 
-NAMED_POLICIES = ("admittance", "admittance-rangecal", "admittance-curvature")
+NAMED_POLICIES = (
+    "admittance", "admittance-rangecal", "admittance-curvature", "admittance-curvature-track",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -463,6 +467,10 @@ def _named(spec: str) -> ResolvedPolicy:
         from inspect_env.controllers.curvature import CurvatureFeedforwardPolicy
 
         make = CurvatureFeedforwardPolicy
+    elif spec == "admittance-curvature-track":  # + the tracking gain (docs/scanning.md)
+        from inspect_env.controllers.curvature import tracking_policy
+
+        make = tracking_policy
     else:
         make = AdmittancePolicy
     return ResolvedPolicy(spec, make, spec, spec)
