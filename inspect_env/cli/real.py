@@ -112,6 +112,7 @@ def _bridge_parser() -> argparse.ArgumentParser:
         "--policy",
         default="admittance",
         help="admittance | admittance-rangecal (experimental) | admittance-curvature (scanning) "
+        "| admittance-curvature-track (scanning, with a tracking gain) "
         "| excitation (small PRBS twists per axis, 33 s: record them for `inspect-env calibrate "
         "servo`) "
         "| model.zip (loading one runs pickled code: only files you trust) | module:attr",
