@@ -5,11 +5,14 @@ no safety stop, the resident memory of the bridge's process grows by less than 1
 the first 30 s, the control period's p99 is within 20 % of 1/30 s, and the recording holds
 every cycle the log holds.
 
-The period bar is on what the bridge adds: a bare process beside it sleeps to the same 30 Hz
-deadlines for the same minutes (``_REFERENCE``), and whatever its own p99 period exceeds 1/30 s
-by, the host's doing, is added to the bar. On a quiet PC that is a fraction of a millisecond;
-a CI run on a slow day measured the bridge's p99 at 41.8 ms (bar 40.0) with nothing of its
-own to blame (the same commit passed an hour earlier).
+The period bar is on what the bridge adds: a plain loop beside it (``_REFERENCE``) computes
+``REFERENCE_CPU_S`` of CPU time a cycle (less than the bridge's capture alone, median 6 ms)
+and sleeps to the same 30 Hz deadlines for the same minutes; whatever its own p99 period
+exceeds 1/30 s by, the host's doing (a paused VM, a CPU shared with other work), is added to
+the bar. On a quiet PC that is a fraction of a millisecond. A CI run on a slow day measured the
+bridge's p99 at 41.8 ms (bar 40.0) with nothing of its own to blame (the same commit passed an
+hour earlier); with a training run on the other core, 49.9 ms, while a loop that only slept
+saw 35.9 ms: the CPU, not the wake-ups, was what the bridge lacked.
 
 ``INSPECT_ENV_SOAK_WATCHDOG_HZ`` sets the RTDE watchdog the bridge arms (default 2 Hz, 0.5 s):
 in the suite a shared CI machine descheduled the whole process for 0.17 s once in 5141 cycles
@@ -38,13 +41,17 @@ SOAK_S = float(os.environ.get("INSPECT_ENV_SOAK_S", "180"))
 WATCHDOG_HZ = float(os.environ.get("INSPECT_ENV_SOAK_WATCHDOG_HZ", "2"))
 
 
-# A bare 30 Hz sleeper for SOAK_S seconds; prints its periods' p99 [s] (see the docstring).
+REFERENCE_CPU_S = 0.005
+# A 30 Hz loop of REFERENCE_CPU_S of CPU a cycle for SOAK_S seconds; prints its periods' p99 [s].
 _REFERENCE = """
 import sys, time
 import numpy as np
-period, end = 1 / 30, time.monotonic() + float(sys.argv[1])
+period, end, cpu_s = 1 / 30, time.monotonic() + float(sys.argv[1]), float(sys.argv[2])
 stamps, nxt = [], time.monotonic()
 while nxt < end:
+    t0 = time.thread_time()
+    while time.thread_time() - t0 < cpu_s:
+        pass
     nxt += period
     time.sleep(max(0.0, nxt - time.monotonic()))
     stamps.append(time.monotonic())
@@ -100,7 +107,9 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         recorder = BridgeRecorder(tmp_path / "rec", env, {"accel": 1.0})
         threading.Thread(target=sample_memory, daemon=True).start()
         reference = subprocess.Popen(
-            [sys.executable, "-c", _REFERENCE, str(SOAK_S)], stdout=subprocess.PIPE, text=True
+            [sys.executable, "-c", _REFERENCE, str(SOAK_S), str(REFERENCE_CPU_S)],
+            stdout=subprocess.PIPE,
+            text=True,
         )
         with log_path.open("w") as log:
             result = Bridge(env, AdmittancePolicy(), log, SOAK_S, recorder).run()
@@ -126,11 +135,15 @@ def test_the_bridge_runs_for_minutes_without_growth_stalls_or_a_false_stop(tmp_p
         f"gaps over 75 ms {int(np.sum(period > 0.075))}, RSS {settled[0]:.1f} -> "
         f"{max(settled):.1f} MB (+{growth:.1f}), recording {len(rec)} cycles "
         f"{rec.end['bytes'] / 1e6:.1f} MB, write p99 {rec.end['write_ms_p99']} ms, "
-        f"dropped {rec.end['dropped']}; a bare 30 Hz sleeper beside it: p99 "
-        f"{host_p99 * 1e3:.1f} ms"
+        f"dropped {rec.end['dropped']}; a {REFERENCE_CPU_S * 1e3:.0f} ms-a-cycle 30 Hz loop "
+        f"beside it: p99 {host_p99 * 1e3:.1f} ms"
     )
     assert result.exit_code == EXIT_OK, result.message
     assert not stops
     assert growth < 10.0
-    assert np.percentile(period, 99) <= 1.2 / 30 + max(0.0, host_p99 - 1 / 30)
+    p99 = np.percentile(period, 99)
+    assert p99 <= 1.2 / 30 + max(0.0, host_p99 - 1 / 30), (
+        f"period p99 {p99 * 1e3:.1f} ms; the reference loop {host_p99 * 1e3:.1f} ms. The bridge, "
+        "the twin and its camera need about one core: was other CPU-heavy work running?"
+    )
     assert rec.complete and len(rec) == len(cycles) and rec.end["dropped"] == 0
