@@ -3,10 +3,12 @@
 #   --env InspectSurfaceLite-v1 --gym-packages inspect_env --conf-file training/hyperparams/sac_residual.yml
 # (rl-zoo3 starts from random actor weights; inspect-env train zeroes the mean layer first.)
 # Issue 26 (training/hyperparams/README.md): a critic burn-in (the first 5000 steps collected
-# by the zero residual itself, learning_starts 0, actor held) and two training-only penalties in
-# PolicyIO on the residual's change and size. Learns on 1 of 2 seeds so far (docs/rl.md).
+# by the zero residual itself, learning_starts 0, actor held), two training-only penalties in
+# PolicyIO on the residual's change and size, 40 k steps, and the executed twist limited to
+# 0.085 m/s (v_max_mps, as ppo_residual_v2.yml: a servo gain up to 1.05 stays under v_max).
+# Held out, 3 seeds: each 50/50, 0.51-0.70x the law's convergence, peak <= 0.093 m/s (docs/rl.md).
 InspectSurfaceLite-v1:
-  n_timesteps: 20000
+  n_timesteps: 40000
   policy: MlpPolicy
   n_envs: 4
   env_kwargs:
@@ -18,6 +20,7 @@ InspectSurfaceLite-v1:
         residual:
           scale: 0.3
           fade_deg: 2.0
+        v_max_mps: 0.085
         smooth_penalty: 0.5
         action_penalty: 0.5
   callback:
