@@ -73,10 +73,15 @@ def pytest_pyfunc_call(pyfuncitem: pytest.Function) -> bool | None:
         pyfuncitem.obj(**args)
         return True
     except Exception as exc:
-        pauses = _PAUSES.between(t0, time.monotonic())
+        t1 = time.monotonic()
+        pauses = _PAUSES.between(t0, t1)
+        give_up = t1 + 1.0  # a pause still going on is written when the sleeper wakes
+        while not pauses and time.monotonic() < give_up:
+            time.sleep(0.05)
+            pauses = _PAUSES.between(t0, t1)
         if not pauses:
             raise
-        took = time.monotonic() - t0
+        took = t1 - t0
         timeout = pyfuncitem.get_closest_marker("timeout")
         if timeout is not None and timeout.args and 2.2 * took > float(timeout.args[0]):
             raise  # a second run would not fit under the test's own timeout

@@ -15,7 +15,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +24,7 @@ _SLEEPER = """
 import sys, time
 late_s, out = float(sys.argv[2]), open(sys.argv[1], "a", buffering=1)
 nxt = time.monotonic()
+print("ready", flush=True)
 while True:
     nxt += 0.01
     time.sleep(max(0.0, nxt - time.monotonic()))
@@ -58,9 +58,10 @@ class HostPauses:
             self._proc = subprocess.Popen(
                 [sys.executable, "-c", _SLEEPER, str(self.path), str(LATE_S)],
                 stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
             )
-            time.sleep(0.05)  # let it take its first sleep
+            assert self._proc.stdout is not None
+            self._proc.stdout.readline()  # "ready": its loop runs (a loaded PC starts it slowly)
 
     @property
     def pid(self) -> int | None:
