@@ -44,7 +44,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from inspect_env.controllers.admittance import AdmittanceConfig
-from inspect_env.controllers.policy import AdmittancePolicy, Policy
+from inspect_env.controllers.named import NAMED_CONTROLLERS, controller_maker
+from inspect_env.controllers.policy import Policy
 from inspect_env.core.errors import ConfigError, EnvVersionWarning, InspectEnvError, ModelError
 from inspect_env.core.extras import require
 from inspect_env.envs.observation import ObservationConfig, observation_space
@@ -438,9 +439,7 @@ class ModelPolicy:
         return compose_action(base, r, res, residual_gate(observation, res))
 
 
-NAMED_POLICIES = (
-    "admittance", "admittance-rangecal", "admittance-curvature", "admittance-curvature-track",
-)  # fmt: skip
+NAMED_POLICIES = NAMED_CONTROLLERS
 
 
 @dataclass(frozen=True)
@@ -459,20 +458,7 @@ class ResolvedPolicy:
 
 
 def _named(spec: str) -> ResolvedPolicy:
-    if spec == "admittance-rangecal":  # experimental: controllers/range_calibration.py
-        from inspect_env.controllers.range_calibration import RangeCalibratedPolicy
-
-        make: Callable[[AdmittanceConfig | None, float], Policy] = RangeCalibratedPolicy
-    elif spec == "admittance-curvature":  # scanning curved parts: controllers/curvature.py
-        from inspect_env.controllers.curvature import CurvatureFeedforwardPolicy
-
-        make = CurvatureFeedforwardPolicy
-    elif spec == "admittance-curvature-track":  # + the tracking gain (docs/scanning.md)
-        from inspect_env.controllers.curvature import tracking_policy
-
-        make = tracking_policy
-    else:
-        make = AdmittancePolicy
+    make: Callable[[AdmittanceConfig | None, float], Policy] = controller_maker(spec)
     return ResolvedPolicy(spec, make, spec, spec)
 
 

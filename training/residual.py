@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from inspect_env.controllers.admittance import AdmittanceConfig
+from inspect_env.controllers.named import controller_maker
 from inspect_env.controllers.policy import AdmittancePolicy
 from inspect_env.core.config import from_mapping, require
 from inspect_env.core.constants import ACTION_ANGULAR_SCALE_RADPS, ACTION_LINEAR_SCALE_MPS
@@ -118,13 +119,7 @@ def base_policy(
     cfg: ResidualConfig, controller: AdmittanceConfig | None, ctrl_dt_s: float
 ) -> AdmittancePolicy:
     """A fresh base controller of ``cfg.base`` on ``controller`` at ``ctrl_dt_s`` [s]."""
-    if cfg.base == "admittance":
-        return AdmittancePolicy(controller, ctrl_dt_s)
-    from inspect_env.controllers.curvature import CurvatureFeedforwardPolicy, tracking_policy
-
-    if cfg.base == "admittance-curvature":
-        return CurvatureFeedforwardPolicy(controller, ctrl_dt_s)  # type: ignore[return-value]
-    return tracking_policy(controller, ctrl_dt_s)  # type: ignore[return-value]
+    return controller_maker(cfg.base)(controller, ctrl_dt_s)  # type: ignore[no-any-return]
 
 
 def limit_action(action: ArrayLike, cfg: ResidualConfig) -> NDArray[np.float32]:
