@@ -68,6 +68,9 @@ class ArmReading:
         return self.safety_mode in (1, 2)
 
 
+LEFT_REMOTE_CONTROL = "left Remote Control"  # a program_stop_cause: the pendant went Local
+
+
 class ArmBackend(ABC):
     """The few calls the bridge makes on an arm (see the module docstring)."""
 
@@ -83,7 +86,7 @@ class ArmBackend(ABC):
 
     def program_stop_cause(self) -> str | None:
         """Why the control program stopped, where the controller can say (asked once, after
-        a stop; bounded in time): "left Remote Control" when the pendant was switched to
+        a stop; bounded in time): ``LEFT_REMOTE_CONTROL`` when the pendant was switched to
         Local control, else None (a pendant stop and the RTDE watchdog look the same)."""
         return None
 
@@ -346,7 +349,7 @@ class RtdeArm(ArmBackend):
             (remote,) = dashboard_query(self.host, ["is in remote control"], 1.0)
         except OSError:
             return None
-        return "left Remote Control" if remote.strip().lower() == "false" else None
+        return LEFT_REMOTE_CONTROL if remote.strip().lower() == "false" else None
 
     def _call(self, fn: Callable[[], Any], what: str) -> Any:
         if self.dead_reason:

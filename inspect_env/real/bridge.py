@@ -41,6 +41,7 @@ import numpy as np
 
 from inspect_env.core.errors import BridgeError
 from inspect_env.core.realtime import frozen_heap
+from inspect_env.real.arm import LEFT_REMOTE_CONTROL
 from inspect_env.real.camera import FrameTimeout
 from inspect_env.real.env import RealInspectEnv
 from inspect_env.real.outcome import (  # noqa: F401  (re-exported: the bridge's exit codes)
@@ -375,20 +376,22 @@ class Bridge:
                 self._cycle(np.zeros(6), 0.0, 0, info, self.env.last_observation())
 
     def _fatal(self, decision: Decision) -> BridgeResult:
-        stall = self.stall
+        stall = self.stall  # a stall this recent is a cause (judged before asking the arm)
+        if stall is not None and time.monotonic() - stall.ended_s >= STALL_BLAME_S:
+            stall = None
         if decision.reasons[0] is Reason.PROGRAM_STOPPED:
             cause = self.env.arm.program_stop_cause()  # the controller's word beats timing
-            if cause == "left Remote Control":
+            if cause == LEFT_REMOTE_CONTROL:
                 message = (
                     f"stopped: {decision.message}: the robot left Remote Control (the pendant "
                     "was switched to Local control), which stopped the program. Switch it back "
                     "to Remote Control (Settings > System > Remote Control), then start the "
                     "bridge again"
                 )
-                if stall is not None and time.monotonic() - stall.ended_s < STALL_BLAME_S:
+                if stall is not None:
                     message += f" (a stall came just before: {stall.describe(self.watchdog_s)})"
                 return self._result(EXIT_SAFETY, message, decision.reasons[0].value)
-        if stall is not None and time.monotonic() - stall.ended_s < STALL_BLAME_S:
+        if stall is not None:
             stop = self._stop_call
             if (
                 decision.reasons[0] is Reason.PROGRAM_STOPPED
