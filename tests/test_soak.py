@@ -2,8 +2,9 @@
 
 ``INSPECT_ENV_SOAK_S`` sets the length (default 180 s; the issue's long run is 1800 s). Checks:
 no safety stop, the resident memory of the bridge's process grows by less than 10 MB after
-the first 30 s, the control period's p99 is within 20 % of 1/30 s, and the recording holds
-every cycle the log holds.
+the first 30 s, and the recording holds every cycle the log holds; on the 30-minute run (the
+README's figures, at real-time priority) also the control period's p99 within 20 % of 1/30 s,
+which shorter runs print.
 
 The period bar is on what the bridge adds: a plain loop beside it (``_REFERENCE``) computes
 ``REFERENCE_CPU_S`` of CPU time a cycle (less than the bridge's capture alone, median 6 ms)
