@@ -8,6 +8,7 @@ import re
 import shutil
 import subprocess
 import sys
+import zipfile
 from pathlib import Path
 
 import gymnasium as gym
@@ -19,7 +20,7 @@ import torch
 from inspect_env.core.errors import ConfigError, ModelError
 from inspect_env.training import train, zoo
 from inspect_env.training.curves import write_curves
-from inspect_env.training.policies import ModelPolicy, load_model
+from inspect_env.training.policies import RUN_CONFIG_ENTRY, ModelPolicy, load_model
 from inspect_env.training.policy_io import PolicyIO, direct_action, residual_action
 from inspect_env.training.residual import compose_action
 
@@ -83,6 +84,10 @@ def test_each_file_trains_and_writes_model_config_eval_and_curves(runs):
         assert cfg["policy_io"]["mode"] == ("residual" if "residual" in stem else "direct")
         assert cfg["timesteps_trained"] >= 256 and cfg["hyperparams"]["n_envs"] == 2
         assert (seed / "tiny.zip").is_file() and (seed / "eval.csv").is_file()
+        for model in ("tiny", "best"):  # each zip carries its json: the zip alone loads
+            with zipfile.ZipFile(seed / f"{model}.zip") as z:
+                inside = json.loads(z.read(RUN_CONFIG_ENTRY))
+            assert inside == json.loads((seed / f"{model}.json").read_text())
         assert (folder / "curve.png").is_file() and (folder / "curve.csv").is_file()
     two = (runs[FILES[0].stem] / "curve.csv").read_text()
     assert two.startswith("# 2 runs")
@@ -253,11 +258,19 @@ def test_rl_zoo3_settings_are_read_without_constructing_python_objects(tmp_path)
         zoo.zoo_run_config(tmp_path / "m.zip")
 
 
-@pytest.mark.parametrize("name, mode", [("residual_ppo", "residual"), ("direct_ppo", "direct")])
-def test_shipped_rl_policies_load_with_their_interface(name, mode):
+@pytest.mark.parametrize(
+    "name, mode, algo, v_max",
+    [
+        ("residual_ppo", "residual", "PPO", 0.095),
+        ("direct_ppo", "direct", "PPO", 0.095),
+        ("residual_sac", "residual", "SAC", 0.085),
+    ],
+)
+def test_shipped_rl_policies_load_with_their_interface(name, mode, algo, v_max):
     path = ROOT / "models" / "policies" / f"{name}.zip"
     loaded = load_model(path)
-    assert loaded.io is not None and loaded.io.mode == mode and loaded.algorithm == "PPO"
+    assert loaded.io is not None and loaded.io.mode == mode and loaded.algorithm == algo
+    assert loaded.io.v_max_mps == v_max  # the speed margin it trained with, kept at deployment
     assert path.stat().st_size < 2_000_000
     assert loaded.run_config["hyperparams"] and loaded.run_config["wall_time_s"] > 0
 

@@ -27,7 +27,8 @@ on the pipeline.
 
 Output, per seed in ``DIR/seed<S>/``: ``<name>.zip`` and ``<name>.json`` (the run config:
 file, hyperparameters, the policy interface, seeds, versions, wall time; loadable by
-``inspect-env eval --policy``), ``best.zip``/``best.json``, ``eval.csv``; and in ``DIR``:
+``inspect-env eval --policy``; the zip carries the same config, so it loads alone),
+``best.zip``/``best.json``, ``eval.csv``; and in ``DIR``:
 ``curve.csv`` and ``curve.png``, the learning curves over the seeds
 (:mod:`inspect_env.training.curves`).
 
@@ -42,6 +43,7 @@ its wall time and in the command, which names ``--ray``).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import platform
 import sys
@@ -396,7 +398,7 @@ def baseline_eval(args: argparse.Namespace, hp: dict[str, Any]) -> dict[str, flo
 
 def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> Path:
     from inspect_env.training.callbacks import Harness, write_json
-    from inspect_env.training.policies import run_config_path
+    from inspect_env.training.policies import embed_run_config, run_config_path
 
     class HarnessFromZero(Harness):
         """Also evaluates the initial policy (the curves start at step 0)."""
@@ -424,6 +426,10 @@ def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> 
     model.save(path)
     run_config.update(wall_time_s=time.time() - t0, timesteps_trained=model.num_timesteps)
     write_json(run_config_path(path), run_config)
+    embed_run_config(path, run_config)  # the zip alone rebuilds the policy, as train.py's
+    best = out / "best.zip"
+    if best.is_file() and run_config_path(best).is_file():
+        embed_run_config(best, json.loads(run_config_path(best).read_text()))
     return path
 
 
