@@ -120,7 +120,8 @@ def test_shipped_policies_record_their_id_and_another_version_warns():
     with warnings.catch_warnings():
         warnings.simplefilter("error", EnvVersionWarning)
         resolved = resolve_policy(POLICIES / "residual_ppo.zip")  # trained on -v1: silent
-    assert resolved.details["trained_on"] == LITE_ENV_ID
+        sac = resolve_policy(POLICIES / "residual_sac.zip")
+    assert resolved.details["trained_on"] == sac.details["trained_on"] == LITE_ENV_ID
     loaded = load_model(POLICIES / "residual_ppo.zip")
     with pytest.warns(EnvVersionWarning, match="trained on InspectSurfaceLite-v1"):
         warn_on_version(loaded, env_id(False, 0))

@@ -25,7 +25,7 @@ UNKNOWN = "unknown"
 
 
 def test_models_policies_ships_policies():
-    assert {"residual_ppo.zip", "direct_ppo.zip"} <= {p.name for p in SHIPPED}
+    assert {"residual_ppo.zip", "direct_ppo.zip", "residual_sac.zip"} <= {p.name for p in SHIPPED}
 
 
 @pytest.mark.parametrize("zip_path", SHIPPED, ids=[p.stem for p in SHIPPED])
