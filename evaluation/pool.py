@@ -17,8 +17,6 @@ inherits the parent's threads or GL contexts (which ``fork`` would).
 
 from __future__ import annotations
 
-import multiprocessing as mp
-import os
 import signal
 import sys
 import traceback
@@ -28,12 +26,8 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from inspect_env.core import forkserver
 from inspect_env.core.tasks import TaskFailure
-
-# One BLAS/OpenMP thread per worker: N workers on N cores, not N x N threads fighting.
-_SINGLE_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-
-
 
 
 def exception_line(exc: BaseException) -> str:
@@ -54,9 +48,7 @@ def _worker_loop(
     ``BrokenPipeError`` traceback."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    os.environ.clear()
-    os.environ.update(environ)
-    sys.path[:] = path
+    forkserver.adopt(environ, path)
     try:
         while True:
             msg = conn.recv()
@@ -89,25 +81,17 @@ class _Worker:
 
 class _Pool:
     def __init__(self, fn: Callable[[Any], Any], preload: Sequence[str]) -> None:
-        self.ctx = mp.get_context("forkserver")
-        self.ctx.set_forkserver_preload(list(preload))
+        self.ctx = forkserver.context(preload)
         self.fn = fn
         self.workers: list[_Worker] = []
 
     def start_worker(self) -> _Worker:
         parent, child = self.ctx.Pipe()
-        environ = {**{k: "1" for k in _SINGLE_THREAD_ENV}, **os.environ}
-        saved = {k: os.environ.get(k) for k in _SINGLE_THREAD_ENV}
-        os.environ.update({k: environ[k] for k in _SINGLE_THREAD_ENV})  # for the forkserver
-        try:
-            proc = self.ctx.Process(
-                target=_worker_loop, args=(child, self.fn, environ, list(sys.path)), daemon=True
-            )
-            proc.start()
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
+        environ = forkserver.child_environ()  # one BLAS/OpenMP thread per worker
+        proc = self.ctx.Process(
+            target=_worker_loop, args=(child, self.fn, environ, list(sys.path)), daemon=True
+        )
+        forkserver.start(proc)
         child.close()
         worker = _Worker(proc, parent)
         self.workers.append(worker)

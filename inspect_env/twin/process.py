@@ -3,24 +3,28 @@
 ur_rtde 1.6.5's ``RTDEControlInterface`` constructor keeps the GIL while it waits for the
 control script to run (measured: a twin thread in the same interpreter never runs again, a
 deadlock; later blocking calls such as ``speedStop`` do release it). ``TwinProcess`` runs
-``TwinServer`` in a spawned child and forwards the few calls a test needs over a pipe.
+``TwinServer`` in a child process and forwards the few calls a test needs over a pipe.
 
     with TwinProcess(host="127.0.0.10") as twin:      # KinematicTwinBackend by default
         rtde_c = rtde_control.RTDEControlInterface("127.0.0.10")
         twin.protective_stop(); twin.state(); twin.kill()
 
 ``backend_factory`` must be picklable (a class, a module-level function, a functools.partial)
-because the backend is built in the child. The child exits when the parent goes away. As with
-any ``spawn`` child, a script that starts one needs the ``if __name__ == "__main__":`` guard.
+because the backend is built in the child. The child exits when the parent goes away. It is
+forked from the project's forkserver (:mod:`inspect_env.core.forkserver`), which has imported
+the twin and MuJoCo once, so a start after the first takes about a second, not the 4-5 s of a
+spawned interpreter. As with any child that is not plainly forked, a script that starts one
+needs the ``if __name__ == "__main__":`` guard.
 """
 
 from __future__ import annotations
 
-import multiprocessing as mp
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from multiprocessing.connection import Connection
 from typing import Any
 
+from inspect_env.core import forkserver
 from inspect_env.core.errors import BridgeError
 from inspect_env.twin.backend import KinematicTwinBackend, RuntimeState, TwinBackend, TwinState
 from inspect_env.twin.controller import ControllerConfig
@@ -45,14 +49,24 @@ _CALLS: dict[str, Callable[[TwinServer, tuple[Any, ...]], Any]] = {
 }
 
 
+# What the forkserver imports once for every twin child: the backends and MuJoCo.
+PRELOAD = ("inspect_env.twin.process", "inspect_env.twin.mujoco_backend")
+
+
 def serve(
     conn: Connection,
     backend_factory: Callable[[], TwinBackend],
     host: str,
     config: TwinServerConfig | None,
     controller_config: ControllerConfig | None,
+    environ: Mapping[str, str] | None = None,
+    path: Sequence[str] | None = None,
 ) -> None:
-    """Child main: run a TwinServer and answer ``(name, args)`` requests until told to close."""
+    """Child main: run a TwinServer and answer ``(name, args)`` requests until told to close.
+    ``environ``, ``path``: the parent's environment and ``sys.path`` at the start (the
+    forkserver has those of its own start)."""
+    if environ is not None and path is not None:
+        forkserver.adopt(environ, path)
     try:
         server = TwinServer(backend_factory(), host, config, controller_config).start()
     except Exception as exc:
@@ -80,7 +94,7 @@ def serve(
 
 
 class TwinProcess:
-    """A ``TwinServer`` on ``host`` in a spawned child process, with a small remote control."""
+    """A ``TwinServer`` on ``host`` in a child process, with a small remote control."""
 
     def __init__(
         self,
@@ -96,13 +110,17 @@ class TwinProcess:
         self._proc: Any = None
 
     def start(self) -> TwinProcess:
-        """Spawn the child and wait until its ports are bound (about 0.2 s)."""
-        ctx = mp.get_context("spawn")
+        """Start the child and wait until its ports are bound (about 0.2 s once it runs)."""
+        ctx = forkserver.context(PRELOAD)
         self._conn, child_conn = ctx.Pipe()
+        environ = forkserver.child_environ()
         self._proc = ctx.Process(
-            target=serve, args=(child_conn, *self._args), name="ur-twin", daemon=True
+            target=serve,
+            args=(child_conn, *self._args, environ, list(sys.path)),
+            name="ur-twin",
+            daemon=True,
         )
-        self._proc.start()
+        forkserver.start(self._proc)
         child_conn.close()
         try:
             self._reply("start")
