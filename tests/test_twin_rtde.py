@@ -146,7 +146,11 @@ def test_protective_stop_is_visible_and_clears_through_the_dashboard() -> None:
         time.sleep(0.1)
         twin.protective_stop()
         _wait(lambda: rtde_r.isProtectiveStopped(), 0.5)
-        assert rtde_r.getSafetyMode() == 3 and not rtde_c.isProgramRunning()
+        # The control interface reads the program's state from its own RTDE packets, which may
+        # be one 2 ms controller cycle behind the receive interface's (a loaded machine failed
+        # an immediate check once): wait for it too, as briefly.
+        _wait(lambda: not rtde_c.isProgramRunning(), 0.5)
+        assert rtde_r.getSafetyMode() == 3
         assert not rtde_c.speedL([0.05, 0, 0, 0, 0, 0], 1.0, 0.0)
         _wait(lambda: twin.state().is_at_rest(), 0.5)
         dash = dashboard_client.DashboardClient(_host(4))
