@@ -104,6 +104,7 @@ def episode_record(
         scenario_controller(scenario).v_max_mps,
         scenario.judge,
         scenario.success_error_deg,
+        scenario.min_follow_ratio,
     )
     rec: dict[str, Any] = {
         "seed": seed,

@@ -172,12 +172,24 @@ def results_header(
         f"not terminated, {scenario.judge} error <= {scenario.success_error_deg} deg, "
         f"peak linear speed <= v_max * (1 + {M.SPEED_TOLERANCE})"
     )
+    # a scanning scenario's judge: its version and following condition (metrics.JUDGE_VERSION;
+    # results without the keys were judged by version 1, no following condition)
+    judged: dict[str, Any] = {}
+    if scenario.judge == "tracking":
+        judged = {
+            "judge_version": M.JUDGE_VERSION,
+            "success_error_deg": scenario.success_error_deg,
+            "min_follow_ratio": scenario.min_follow_ratio,
+        }
+        if scenario.min_follow_ratio is not None:
+            rule += f", follow ratio >= {scenario.min_follow_ratio:g} (NaN: not judged)"
     return {
         "scenario": scenario.name,
         "description": scenario.description,
         "policy": policy,
         "policy_name": policy_name(policy),
         "judge": scenario.judge,
+        **judged,
         "controller": controller,
         "env": {
             "preset": scenario.preset,
@@ -430,7 +442,11 @@ def paper_section(results: dict[str, dict]) -> list[str]:
     return lines
 
 
-def _why(e: dict) -> str:
+def _why(e: dict, r: dict | None = None) -> str:
+    """Why an episode failed; for a scanning run (``r``'s judge ``tracking``), every part of
+    the rule it missed, the following condition by name."""
+    if r is not None and r.get("judge") == "tracking":
+        return _why_tracking(e, r)
     if e["termination_reason"]:
         return f"terminated: {e['termination_reason']}"
     final = num(e["final_error_deg"])
@@ -439,6 +455,20 @@ def _why(e: dict) -> str:
         if math.isnan(final)
         else (f"final error {final:.2f} deg")
     )
+
+
+def _why_tracking(e: dict, r: dict) -> str:
+    reasons = [f"terminated: {e['termination_reason']}"] if e["termination_reason"] else []
+    err, limit = num(e.get("tracking_error_deg")), num(r.get("success_error_deg"))
+    if math.isnan(err) or err > limit:
+        reasons.append(f"tracking error over {limit:g} deg")
+    v_max, peak_v = num(r["controller"].get("v_max")), num(e.get("peak_linear_speed_mps"))
+    if peak_v > v_max * (1.0 + M.SPEED_TOLERANCE):
+        reasons.append(f"peak speed {peak_v:.3f} m/s over v_max")
+    bar, follow = r.get("min_follow_ratio"), num(e.get("follow_ratio"))
+    if bar is not None and follow < bar:
+        reasons.append(f"did not follow the operator (follow ratio under {bar:g})")
+    return "; ".join(reasons) or "missed the success rule"
 
 
 def by_surface(episodes: list[dict]) -> str:
@@ -471,10 +501,14 @@ def failures_section(name: str, r: dict) -> list[str]:
         f"successes by surface: {by_surface(eps)}"
     )
     for e in bad[:20]:
+        # a static scene's line as it was; a scanning one names each part of the rule it
+        # missed (_why) and its follow ratio
+        tail = f", tracking error {fmt(num(e.get('tracking_error_deg')))} deg" + (
+            f", follow ratio {fmt(num(e.get('follow_ratio')))}" if "follow_ratio" in e else ""
+        )
         lines.append(
             f"  - seed {e['seed']}: {e['surface_kind']}, start "
-            f"{num(e['initial_error_deg']):.1f} deg, {_why(e)}, tracking error "
-            f"{fmt(num(e.get('tracking_error_deg')))} deg"
+            f"{num(e['initial_error_deg']):.1f} deg, {_why(e, r)}{tail}"
         )
     return lines
 

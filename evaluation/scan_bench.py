@@ -53,6 +53,7 @@ COLUMNS = (
     ("within_2deg_share", "<= 2 deg"),
     ("standoff_error_mm", "standoff err [mm]"),
     ("operator_tracking_mps", "operator err [mm/s]"),
+    ("follow_ratio", "follow ratio"),
     ("peak_linear_speed_mps", "peak speed [m/s]"),
 )
 

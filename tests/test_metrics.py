@@ -3,6 +3,7 @@ data."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -14,7 +15,12 @@ from inspect_env.core.frames import rotvec_to_matrix
 from inspect_env.envs import metrics as M
 from inspect_env.envs.config import make_config
 from inspect_env.evaluation.report import load_human_trials
-from inspect_env.scene.scenarios import DEFAULT_SCENARIOS, SCENARIOS, get_scenario
+from inspect_env.scene.scenarios import (
+    DEFAULT_SCENARIOS,
+    MIN_FOLLOW_RATIO,
+    SCENARIOS,
+    get_scenario,
+)
 
 DT = 1.0 / 30.0
 
@@ -196,3 +202,90 @@ def test_scan_sweep_scenarios():
     for r in (0.05, 0.1, 0.2, 0.5):
         sc = get_scenario(f"scan-r{r:g}")
         assert sc.judge == "tracking" and dict(sc.env_options)["radius_m"] == (r, r)
+
+
+def _operator_scan(n: int = 90, share: float = 1.0, speed: float = 0.02) -> M.EpisodeTrace:
+    """An aligned scan (error 0.5 deg throughout) of ``n`` steps: the operator commands
+    ``speed`` along camera x, then along y (a raster turn), and rolls; the camera's lateral
+    velocity is ``share`` of the command, one step later (the servo), with its own 3 mm/s orbit
+    across the command."""
+    u = np.zeros((n, 6))
+    u[: n // 2, 0] = speed
+    u[n // 2 :, 1] = -speed
+    u[:, 5] = 0.1
+    tw = np.zeros((n, 6))
+    tw[1:] = share * u[:-1]
+    tw[1:, 1] += np.where(u[:-1, 0] != 0.0, 0.003, 0.0)  # across x while the command is x
+    tw[1:, 0] += np.where(u[:-1, 1] != 0.0, 0.003, 0.0)
+    tw[:, 5] = 0.1
+    return _scan_trace(np.full(n, 0.5), np.full(n, 0.3), tw, u)
+
+
+def test_follow_ratio_is_the_share_of_the_commanded_path_travelled_along_it():
+    assert M.follow_ratio(_operator_scan(share=1.0), DT) == pytest.approx(1.0)
+    assert M.follow_ratio(_operator_scan(share=0.4), DT) == pytest.approx(0.4)
+    # held still: its orbit across the command is no travel along it
+    assert M.follow_ratio(_operator_scan(share=0.0), DT) == pytest.approx(0.0)
+    assert M.follow_ratio(_operator_scan(share=-1.0), DT) == pytest.approx(-1.0)
+
+
+def test_follow_ratio_counts_from_the_convergence_on():
+    trace = _operator_scan(share=1.0)
+    e = trace.error_deg.copy()
+    e[:45] = 5.0  # the first half converging: not judged
+    tw = trace.twist_cam.copy()
+    tw[:46, :2] = 0.0  # the camera still while converging, then it follows
+    late = dataclasses.replace(trace, error_deg=e, twist_cam=tw)
+    assert M.follow_ratio(late, DT) == pytest.approx(1.0)
+
+
+def test_follow_ratio_is_nan_with_nothing_to_follow():
+    # 0.02 m/s for 14 steps is 9.3 mm of commanded path: under FOLLOW_MIN_PATH_M
+    assert math.isnan(M.follow_ratio(_operator_scan(n=15, share=0.0), DT))
+    assert M.follow_ratio(_operator_scan(n=17, share=0.0), DT) == pytest.approx(0.0)
+    still = _operator_scan(speed=0.0)
+    assert math.isnan(M.follow_ratio(still, DT))
+    no_twists = dataclasses.replace(still, twist_cam=np.empty((0, 6)))
+    assert math.isnan(M.follow_ratio(no_twists, DT))
+
+
+def _scan_metrics(trace: M.EpisodeTrace, scenario: str = "scan") -> dict:
+    sc = get_scenario(scenario)
+    v_max = scenario_controller(sc).v_max_mps
+    return M.episode_metrics(trace, DT, v_max, sc.judge, sc.success_error_deg, sc.min_follow_ratio)
+
+
+@pytest.mark.parametrize("scenario", ["scan", "scan-fast", "scan-r0.05", "part-scan"])
+def test_a_scan_held_still_under_a_moving_operator_fails(scenario):
+    """The camera aligned at 0.5 deg but not going with the operator: judged version 1 (error,
+    speed, termination only), this succeeded."""
+    bar = get_scenario(scenario).min_follow_ratio
+    assert bar == pytest.approx(MIN_FOLLOW_RATIO)
+    still = _scan_metrics(_operator_scan(share=0.0), scenario)
+    assert still["tracking_error_deg"] == pytest.approx(0.5) and not still["success"]
+    assert still["follow_ratio"] == pytest.approx(0.0)
+    followed = _scan_metrics(_operator_scan(share=1.0), scenario)
+    assert followed["success"] and followed["follow_ratio"] == pytest.approx(1.0)
+
+
+def test_the_following_bar_edge():
+    above, below = MIN_FOLLOW_RATIO + 0.01, MIN_FOLLOW_RATIO - 0.01
+    assert _scan_metrics(_operator_scan(share=above))["success"]
+    assert not _scan_metrics(_operator_scan(share=below))["success"]
+    assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.5, min_follow=0.5)
+    assert not M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.4999, min_follow=0.5)
+    # not judged: no bar, or nothing to follow (NaN)
+    assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.0, min_follow=None)
+    assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=math.nan, min_follow=0.5)
+
+
+def test_static_scenes_have_no_following_condition_and_no_follow_record():
+    for name in ("paper-15", "paper-40", "human-30", "randomised", "part"):
+        assert get_scenario(name).min_follow_ratio is None
+    m = M.episode_metrics(_operator_scan(share=0.0), DT, 0.1, "final", 1.0)
+    assert m["success"] and "follow_ratio" not in m
+
+
+def test_the_following_bar_is_a_checked_option():
+    with pytest.raises(ConfigError, match="min_follow_ratio must lie in"):
+        dataclasses.replace(get_scenario("scan"), min_follow_ratio=1.5)

@@ -60,3 +60,56 @@ def test_curve_legend_and_band_say_what_the_seeds_support(runs):
         assert labels == ["1 seed (no spread to show)"] and not bands
     else:
         assert labels == ["mean of 3 seeds", "min-max"] and len(bands) == 4
+
+
+def _header(name: str) -> dict:
+    from types import SimpleNamespace
+
+    from inspect_env.controllers.admittance import derived, scenario_controller
+    from inspect_env.envs.config import make_config
+    from inspect_env.scene.scenarios import get_scenario
+
+    sc = get_scenario(name)
+    env = SimpleNamespace(cfg=make_config(**sc.env_kwargs("d405", False)), calibration=None)
+    controller = derived(scenario_controller(sc))
+    return R.results_header(sc, "admittance", controller, env, 2, 0, sc.duration_s, False)
+
+
+def test_scan_results_record_the_judge_version_and_the_following_bar():
+    scan, static = _header("scan"), _header("randomised")
+    assert scan["judge_version"] == 2 and scan["min_follow_ratio"] == 0.5
+    assert "follow ratio >= 0.5" in scan["success_rule"]
+    # a static scene's header is as before the following condition
+    assert not {"judge_version", "min_follow_ratio", "success_error_deg"} & set(static)
+    assert "follow" not in static["success_rule"]
+
+
+def _scan_episode(seed: int, follow: float, err: float = 0.3, peak: float = 0.06) -> dict:
+    return {
+        "seed": seed, "surface_kind": "sphere", "initial_error_deg": 12.0,
+        "termination_reason": "", "final_error_deg": err, "tracking_error_deg": err,
+        "peak_linear_speed_mps": peak, "follow_ratio": follow,
+        "success": follow >= 0.5 and err <= 2.0 and peak <= 0.105,
+    }  # fmt: skip
+
+
+def test_a_scan_failure_says_the_camera_did_not_follow_the_operator():
+    r = {**_header("scan"), "episodes": [_scan_episode(1, 0.01), _scan_episode(2, 0.95, 3.1),
+                                         _scan_episode(3, 0.97)]}  # fmt: skip
+    lines = R.failures_section("scan", r)
+    held = next(line for line in lines if "seed 1:" in line)
+    assert "did not follow the operator (follow ratio under 0.5)" in held
+    assert held.endswith("tracking error 0.30 deg, follow ratio 0.01")
+    late = next(line for line in lines if "seed 2:" in line)
+    assert "tracking error over 2 deg" in late and "did not follow" not in late
+    assert not any("seed 3:" in line for line in lines)
+
+
+def test_a_static_failure_line_is_as_before():
+    e = {"seed": 4, "surface_kind": "plane", "initial_error_deg": 30.0,
+         "termination_reason": "", "final_error_deg": 1.4, "tracking_error_deg": 1.2,
+         "success": False}  # fmt: skip
+    lines = R.failures_section("randomised", {**_header("randomised"), "episodes": [e]})
+    assert lines[-1] == (
+        "  - seed 4: plane, start 30.0 deg, final error 1.40 deg, tracking error 1.20 deg"
+    )

@@ -17,6 +17,7 @@ def _episode(kind: str, err: float, ok: bool) -> dict:
         "within_2deg_share": 1.0,
         "standoff_error_mm": 0.2,
         "operator_tracking_mps": 0.007,
+        "follow_ratio": 0.9,
         "peak_linear_speed_mps": 0.05 + err / 100,
     }
 
@@ -32,7 +33,7 @@ def _runs() -> dict:
 def test_table_rows_are_means_per_policy_and_kind():
     rows = B.table(_runs(), by_kind=False).splitlines()
     scan_law = next(r for r in rows if r.startswith("| scan | law"))
-    assert "| 1/2 | 3.50 | 7.00 | 50 % | 100 % | 0.20 | 7.0 | 0.110 |" in scan_law
+    assert "| 1/2 | 3.50 | 7.00 | 50 % | 100 % | 0.20 | 7.0 | 0.90 | 0.110 |" in scan_law
     assert rows.index(scan_law) < rows.index(next(r for r in rows if "scan-r0.1" in r))
     by_kind = B.table(_runs(), by_kind=True)
     assert "| scan | sphere | curvature | 1 | 1/1 | 0.40 |" in by_kind

@@ -20,7 +20,9 @@ Definitions (used everywhere: harness, report, tests):
 - ``success``: not terminated (no collision, lost view, joint limit, workspace exit),
   ``final_error_deg <= SUCCESS_ERROR_DEG`` (1.0 deg, the convergence band) and
   ``peak_linear_speed_mps <= v_max * (1 + SPEED_TOLERANCE)`` (5 %: the servo's tracking ripple).
-  A scenario may judge a different error (scan: the tracking error, see :func:`tracking_error_deg`).
+  A scenario may judge a different error (scan: the tracking error, see :func:`tracking_error_deg`)
+  and may also ask the camera to follow the operator: ``follow_ratio >= min_follow_ratio``
+  (scan, part-scan: 0.5, ``scene.scenarios``; judge version 2, :data:`JUDGE_VERSION`).
 
 While tracking (scanning: the window of :func:`tracking_start`, from the end of the initial
 convergence): ``tracking_p95_error_deg`` the 95th percentile of the error (a NaN sample counts
@@ -30,6 +32,15 @@ to the surface, ``s(0)`` the episode's start standoff), ``operator_tracking_mps`
 the env's ``operator_tracking`` reward term, ``|v_xy - u_xy| + |w_z - u_wz| s(0)`` between the
 operator's command ``u`` at ``t_k`` and the camera twist measured at ``t_{k+1}`` (that command
 executed), camera frame.
+
+Following (scanning, the same window): ``follow_ratio`` the share of the operator's commanded
+lateral path that the camera travelled along the command,
+``sum_k v_{k+1,xy} . u_hat_{k,xy} / sum_k |u_{k,xy}|`` (the camera's measured velocity at
+``t_{k+1}`` projected on the direction of the command at ``t_k``, camera frame): 1 when the
+camera goes with the operator, 0 when it holds still or moves across the command, negative
+against it. Roll is left out. NaN when the operator commanded less than
+``FOLLOW_MIN_PATH_M`` (1 cm) of lateral path in the window (nothing to follow) or the trace
+lacks the twists; a NaN ratio is not judged.
 """
 
 from __future__ import annotations
@@ -47,6 +58,10 @@ FINAL_SAMPLES = 10
 BAND_DEG = 1.0
 SUCCESS_ERROR_DEG = 1.0
 SPEED_TOLERANCE = 0.05
+FOLLOW_MIN_PATH_M = 0.01
+# the success rule's version, recorded in results.json: 1 (no key) judged scanning on the
+# tracking error, the speed and termination; 2 adds the following condition (follow_ratio)
+JUDGE_VERSION = 2
 
 
 def _series(x: ArrayLike, name: str) -> F:
@@ -165,17 +180,38 @@ def tracking_metrics(trace: EpisodeTrace) -> dict[str, float]:
     return out
 
 
+def follow_ratio(trace: EpisodeTrace, ctrl_dt_s: float) -> float:
+    """Share of the operator's commanded lateral path the camera travelled along it, while
+    tracking (module docstring); NaN with under ``FOLLOW_MIN_PATH_M`` commanded or no twists."""
+    n = trace.t_s.size
+    k0 = tracking_start(trace.t_s, trace.error_deg)
+    if trace.twist_cam.shape != (n, 6) or trace.operator_cmd.shape != (n, 6) or n <= k0 + 1:
+        return math.nan
+    u, v = trace.operator_cmd[k0:-1, :2], trace.twist_cam[k0 + 1 :, :2]
+    speed = np.linalg.norm(u, axis=1)
+    moving = speed > 0.0
+    if ctrl_dt_s * speed.sum() < FOLLOW_MIN_PATH_M:
+        return math.nan
+    along = np.sum(v[moving] * u[moving], axis=1) / speed[moving]
+    return float(np.nan_to_num(along, nan=0.0).sum() / speed.sum())  # unmeasured: no travel
+
+
 def is_success(
     terminated: bool,
     error_deg: float,
     peak_linear_mps: float,
     v_max_mps: float,
     threshold_deg: float = SUCCESS_ERROR_DEG,
+    follow: float = math.nan,
+    min_follow: float | None = None,
 ) -> bool:
-    """The success rule of the module docstring (``error_deg``: the judged error [deg])."""
+    """The success rule of the module docstring (``error_deg``: the judged error [deg];
+    ``follow``: the episode's ``follow_ratio``, judged against ``min_follow`` where given and
+    not NaN)."""
     within = math.isfinite(error_deg) and error_deg <= threshold_deg
     slow = not peak_linear_mps > v_max_mps * (1.0 + SPEED_TOLERANCE)
-    return bool(not terminated and within and slow)
+    followed = min_follow is None or math.isnan(follow) or follow >= min_follow
+    return bool(not terminated and within and slow and followed)
 
 
 def rms_difference_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> float:
@@ -260,13 +296,20 @@ def episode_metrics(
     v_max_mps: float,
     judge: str = "final",
     threshold_deg: float = SUCCESS_ERROR_DEG,
+    min_follow_ratio: float | None = None,
 ) -> dict:
-    """The section-6 metrics of one episode and its success (``judge``: "final"/"tracking")."""
+    """The section-6 metrics of one episode and its success (``judge``: "final"/"tracking";
+    ``min_follow_ratio``: the following condition, None: none). ``follow_ratio`` is recorded
+    where the error judged is the tracking error (the static scenes' records are unchanged)."""
     final = final_error_deg(trace.error_deg)
     tracking = tracking_error_deg(trace.t_s, trace.error_deg)
     peak_v = peak(trace.linear_speed_mps)
     has_torque = bool(np.any(np.isfinite(trace.torque_nm)))
     judged = tracking if judge == "tracking" else final
+    follow = follow_ratio(trace, ctrl_dt_s) if judge == "tracking" else math.nan
+    ok = is_success(
+        trace.terminated, judged, peak_v, v_max_mps, threshold_deg, follow, min_follow_ratio
+    )
     return {
         "final_error_deg": final,
         "convergence_time_s": convergence_time_s(trace.t_s, trace.error_deg),
@@ -278,7 +321,8 @@ def episode_metrics(
         else math.nan,
         "tracking_error_deg": tracking,
         **tracking_metrics(trace),
-        "success": is_success(trace.terminated, judged, peak_v, v_max_mps, threshold_deg),
+        **({"follow_ratio": follow} if judge == "tracking" else {}),
+        "success": ok,
     }
 
 
@@ -295,6 +339,7 @@ SUMMARY_KEYS = (
     "within_2deg_share",
     "standoff_error_mm",
     "operator_tracking_mps",
+    "follow_ratio",
     "rms_vs_1dof_deg",
     "convergence_rel_diff_1dof",
     "coverage_in_spec",  # part scans (evaluation.part_coverage); summarised where recorded

@@ -62,6 +62,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any
 
+from inspect_env.core.config import check_options, option
 from inspect_env.core.errors import ConfigError
 
 
@@ -86,6 +87,9 @@ class Scenario:
         needs_part: runs on a part given by the user (``env_options["part"]``, ``--part``).
         coverage_incidence_deg: on a part, record each episode's coverage in spec at this
             incidence limit [deg] (``inspect_env.evaluation.part_coverage``); None: none.
+        min_follow_ratio: the following condition of a scanning scenario: success also needs
+            the camera to have travelled at least this share of the operator's commanded
+            lateral path along it, while tracking (``metrics.follow_ratio``); None: none.
     """
 
     name: str
@@ -101,6 +105,13 @@ class Scenario:
     human_baseline: bool = False
     needs_part: bool = False
     coverage_incidence_deg: float | None = None
+    min_follow_ratio: float | None = option(
+        None, help="success needs follow_ratio >= this (scanning); None: no condition",
+        low=0.0, high=1.0, optional=True,
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_options(self)
 
     def env_kwargs(self, noise: str, include_depth: bool) -> dict[str, Any]:
         """Keyword arguments of ``InspectSurfaceEnv`` for this scenario."""
@@ -128,6 +139,8 @@ PART_SCAN_TURN_FRAC = 0.8
 # part-scan's operator turns around where the axis, 1 cm ahead (half a second at 0.02 m/s),
 # would leave the surface its starts are drawn on (PartStartSampler.inspectable)
 PART_SCAN_LOOKAHEAD_M = 0.01
+# the scanning scenarios' following condition (docs/scanning.md, "Following the operator")
+MIN_FOLLOW_RATIO = 0.5
 SWEEP_SPEEDS_MPS = {"scan": 0.02, "scan-slow": 0.01, "scan-fast": 0.05}
 
 
@@ -137,7 +150,7 @@ def _scan(name: str, what: str, speed_mps: float, episodes: int, **env: Any) -> 
     options["operator"] = _frozen(kind="scan", speed_mps=speed_mps)
     return Scenario(
         name, what, "randomised", _frozen(**options), _frozen(), 20.0, episodes,
-        judge="tracking", success_error_deg=2.0,
+        judge="tracking", success_error_deg=2.0, min_follow_ratio=MIN_FOLLOW_RATIO,
     )  # fmt: skip
 
 
@@ -182,7 +195,7 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
                               part_scan_lookahead_m=PART_SCAN_LOOKAHEAD_M,
                               operator=_frozen(kind="scan", speed_mps=0.02, leg_s=1.5)),
         _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True,
-        coverage_incidence_deg=30.0),
+        coverage_incidence_deg=30.0, min_follow_ratio=MIN_FOLLOW_RATIO),
 })  # fmt: skip
 
 DEFAULT_SCENARIOS: tuple[str, ...] = ("paper-15", "paper-40", "human-30", "randomised")
