@@ -424,9 +424,17 @@ def paper_section(results: dict[str, dict]) -> list[str]:
             lines.append(f"- {name}: no episode finished; nothing to compare.")
             continue
         if r.get("judge") == "tracking":
+            bar = r.get("min_follow_ratio")
+            follow = (
+                f" and on following it (follow ratio >= {bar:g}, judge version "
+                f"{r.get('judge_version')})"
+                if bar is not None
+                else ""
+            )
             lines.append(
-                f"- {name}: judged on the error while tracking a moving operator; the paper "
-                f"reports no such number, so it is not compared with {PAPER_FINAL_ERROR_DEG} deg."
+                f"- {name}: judged on the error while tracking a moving operator{follow}; the "
+                f"paper reports no such number, so it is not compared with "
+                f"{PAPER_FINAL_ERROR_DEG} deg."
             )
             continue
         lines.append(
@@ -468,7 +476,7 @@ def _why_tracking(e: dict, r: dict) -> str:
     bar, follow = r.get("min_follow_ratio"), num(e.get("follow_ratio"))
     if bar is not None and follow < bar:
         reasons.append(f"did not follow the operator (follow ratio under {bar:g})")
-    return "; ".join(reasons) or "missed the success rule"
+    return ", ".join(reasons) or "missed the success rule"
 
 
 def by_surface(episodes: list[dict]) -> str:
@@ -502,9 +510,12 @@ def failures_section(name: str, r: dict) -> list[str]:
     )
     for e in bad[:20]:
         # a static scene's line as it was; a scanning one names each part of the rule it
-        # missed (_why) and its follow ratio
-        tail = f", tracking error {fmt(num(e.get('tracking_error_deg')))} deg" + (
-            f", follow ratio {fmt(num(e.get('follow_ratio')))}" if "follow_ratio" in e else ""
+        # missed (_why), then its tracking error and follow ratio
+        tail = (
+            f"; tracking error {fmt(num(e.get('tracking_error_deg')))} deg, follow ratio "
+            f"{fmt(num(e.get('follow_ratio')))}"
+            if r.get("judge") == "tracking"
+            else f", tracking error {fmt(num(e.get('tracking_error_deg')))} deg"
         )
         lines.append(
             f"  - seed {e['seed']}: {e['surface_kind']}, start "

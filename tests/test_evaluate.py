@@ -294,3 +294,8 @@ def test_results_and_report_say_what_made_them(tmp_path):
     (row,) = [line for line in report.splitlines() if line.startswith("| scan |")]
     assert "nan" not in row and "(while tracking)" in row
     assert "scan: judged on the error while tracking" in report
+    # judged by version 2: the following condition, recorded so old results are told apart
+    scan = _results(out, "scan")
+    assert scan["judge_version"] == 2 and scan["min_follow_ratio"] == 0.5
+    assert "following it (follow ratio >= 0.5, judge version 2)" in report
+    assert "follow_ratio" in scan["episodes"][0]

@@ -99,7 +99,7 @@ def test_a_scan_failure_says_the_camera_did_not_follow_the_operator():
     lines = R.failures_section("scan", r)
     held = next(line for line in lines if "seed 1:" in line)
     assert "did not follow the operator (follow ratio under 0.5)" in held
-    assert held.endswith("tracking error 0.30 deg, follow ratio 0.01")
+    assert held.endswith("(follow ratio under 0.5); tracking error 0.30 deg, follow ratio 0.01")
     late = next(line for line in lines if "seed 2:" in line)
     assert "tracking error over 2 deg" in late and "did not follow" not in late
     assert not any("seed 3:" in line for line in lines)

@@ -49,7 +49,11 @@ Success (``inspect_env.envs.metrics``): not terminated, the judged error <=
 ``final_error_deg`` against 1.0 deg (the convergence band). scan judges the mean error while
 tracking against 2.0 deg, our choice: the paper reports no scanning number, and on a curved
 surface under a moving camera the plane fit lags the local normal by a fraction of a degree to
-a few degrees.
+a few degrees. The scanning scenarios (scan*, part-scan) also ask the camera to follow the
+operator (``min_follow_ratio`` 0.5, judge version 2): while tracking it must travel at least half
+the operator's commanded lateral path along the command (``metrics.follow_ratio``), so a camera
+that aligns but holds still under the moving operator fails (docs/scanning.md, "Following the
+operator").
 
 Durations: 15 s (450 steps at 30 Hz, the registered envs' ``TimeLimit``) leaves 5 s after the
 slowest case's convergence (paper-15: 9.7 s to 1 deg in the 1-DOF model, theta_max = 90 deg).
