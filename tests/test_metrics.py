@@ -18,6 +18,7 @@ from inspect_env.evaluation.report import load_human_trials
 from inspect_env.scene.scenarios import (
     DEFAULT_SCENARIOS,
     MIN_FOLLOW_RATIO,
+    PART_SCAN_MIN_FOLLOW_RATIO,
     SCENARIOS,
     get_scenario,
 )
@@ -260,7 +261,7 @@ def test_a_scan_held_still_under_a_moving_operator_fails(scenario):
     """The camera aligned at 0.5 deg but not going with the operator: judged version 1 (error,
     speed, termination only), this succeeded."""
     bar = get_scenario(scenario).min_follow_ratio
-    assert bar == pytest.approx(MIN_FOLLOW_RATIO)
+    assert bar == (PART_SCAN_MIN_FOLLOW_RATIO if scenario == "part-scan" else MIN_FOLLOW_RATIO)
     still = _scan_metrics(_operator_scan(share=0.0), scenario)
     assert still["tracking_error_deg"] == pytest.approx(0.5) and not still["success"]
     assert still["follow_ratio"] == pytest.approx(0.0)
@@ -268,10 +269,11 @@ def test_a_scan_held_still_under_a_moving_operator_fails(scenario):
     assert followed["success"] and followed["follow_ratio"] == pytest.approx(1.0)
 
 
-def test_the_following_bar_edge():
-    above, below = MIN_FOLLOW_RATIO + 0.01, MIN_FOLLOW_RATIO - 0.01
-    assert _scan_metrics(_operator_scan(share=above))["success"]
-    assert not _scan_metrics(_operator_scan(share=below))["success"]
+@pytest.mark.parametrize("scenario", ["scan", "part-scan"])
+def test_the_following_bar_edge(scenario):
+    bar = get_scenario(scenario).min_follow_ratio
+    assert _scan_metrics(_operator_scan(share=bar + 0.01), scenario)["success"]
+    assert not _scan_metrics(_operator_scan(share=bar - 0.01), scenario)["success"]
     assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.5, min_follow=0.5)
     assert not M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.4999, min_follow=0.5)
     # not judged: no bar, or nothing to follow (NaN)

@@ -22,7 +22,7 @@ Definitions (used everywhere: harness, report, tests):
   ``peak_linear_speed_mps <= v_max * (1 + SPEED_TOLERANCE)`` (5 %: the servo's tracking ripple).
   A scenario may judge a different error (scan: the tracking error, see :func:`tracking_error_deg`)
   and may also ask the camera to follow the operator: ``follow_ratio >= min_follow_ratio``
-  (scan, part-scan: 0.5, ``scene.scenarios``; judge version 2, :data:`JUDGE_VERSION`).
+  (scan*: 0.5, part-scan: 0.25, ``scene.scenarios``; judge version 2, :data:`JUDGE_VERSION`).
 
 While tracking (scanning: the window of :func:`tracking_start`, from the end of the initial
 convergence): ``tracking_p95_error_deg`` the 95th percentile of the error (a NaN sample counts

@@ -50,10 +50,10 @@ Success (``inspect_env.envs.metrics``): not terminated, the judged error <=
 tracking against 2.0 deg, our choice: the paper reports no scanning number, and on a curved
 surface under a moving camera the plane fit lags the local normal by a fraction of a degree to
 a few degrees. The scanning scenarios (scan*, part-scan) also ask the camera to follow the
-operator (``min_follow_ratio`` 0.5, judge version 2): while tracking it must travel at least half
-the operator's commanded lateral path along the command (``metrics.follow_ratio``), so a camera
-that aligns but holds still under the moving operator fails (docs/scanning.md, "Following the
-operator").
+operator (``min_follow_ratio``, judge version 2): while tracking it must travel at least half
+(part-scan: a quarter) of the operator's commanded lateral path along the command
+(``metrics.follow_ratio``), so a camera that aligns but holds still under the moving operator
+fails (docs/scanning.md, "Following the operator").
 
 Durations: 15 s (450 steps at 30 Hz, the registered envs' ``TimeLimit``) leaves 5 s after the
 slowest case's convergence (paper-15: 9.7 s to 1 deg in the 1-DOF model, theta_max = 90 deg).
@@ -143,8 +143,12 @@ PART_SCAN_TURN_FRAC = 0.8
 # part-scan's operator turns around where the axis, 1 cm ahead (half a second at 0.02 m/s),
 # would leave the surface its starts are drawn on (PartStartSampler.inspectable)
 PART_SCAN_LOOKAHEAD_M = 0.01
-# the scanning scenarios' following condition (docs/scanning.md, "Following the operator")
+# the scanning scenarios' following condition, from each one's tuning seeds (docs/scanning.md,
+# "Following the operator"): scan's 4 s raster legs let a following camera go 0.85 and more of
+# the commanded path; part-scan's operator turns around every 0.6 s or so, and the camera's lag
+# at each turn leaves a following camera 0.47-0.77 of it
 MIN_FOLLOW_RATIO = 0.5
+PART_SCAN_MIN_FOLLOW_RATIO = 0.25
 SWEEP_SPEEDS_MPS = {"scan": 0.02, "scan-slow": 0.01, "scan-fast": 0.05}
 
 
@@ -199,7 +203,7 @@ SCENARIOS: Mapping[str, Scenario] = MappingProxyType({
                               part_scan_lookahead_m=PART_SCAN_LOOKAHEAD_M,
                               operator=_frozen(kind="scan", speed_mps=0.02, leg_s=1.5)),
         _frozen(), 20.0, 30, judge="tracking", success_error_deg=2.0, needs_part=True,
-        coverage_incidence_deg=30.0, min_follow_ratio=MIN_FOLLOW_RATIO),
+        coverage_incidence_deg=30.0, min_follow_ratio=PART_SCAN_MIN_FOLLOW_RATIO),
 })  # fmt: skip
 
 DEFAULT_SCENARIOS: tuple[str, ...] = ("paper-15", "paper-40", "human-30", "randomised")
