@@ -8,7 +8,9 @@ constant),
 and the context: ``description``, ``env`` (options, error model), ``duration_s``, ``seed_base``,
 ``episodes_planned``, ``complete``, ``success_rule``, ``policy_name`` (readable), ``judge``
 (``final`` or ``tracking``) and ``provenance`` (:mod:`inspect_env.core.provenance`: commit,
-command, versions, machine, start and wall time).
+command, versions, machine, start and wall time). A scanning scenario's (judge ``tracking``) also
+has ``judge_version`` (``metrics.JUDGE_VERSION``; none: version 1, before the following
+condition), ``success_error_deg`` and ``min_follow_ratio``; a static scene's has none of these.
 
 ``report.md``: the policy by name, whether the run is complete or partial, the summary table,
 the policy against the human baseline (paper Table I, ``evaluation/data/human_trials.csv``) and
