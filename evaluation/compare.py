@@ -12,7 +12,9 @@ for the convergence time [s] (seeds where both converged; the count that did not
 the final error [deg] (tracking error for the scan scenario). The interval resamples the seeds
 (``N_BOOT`` resamples, fixed RNG seed, percentile method), so the same runs give the same text;
 the relative change is ``mean(d) / mean(x_base)`` over the same seeds with the interval scaled
-alike. Fewer than ``MIN_PAIRS`` shared seeds give no interval.
+alike. Fewer than ``MIN_PAIRS`` shared seeds give no interval. Runs of a scenario judged by
+different success rules (a scan run from before the following condition, judge version 1, beside
+a version 2 one) are named in its section, with each run's rule.
 
 Output (``--out``, default ``results/compare-<timestamp>/``): ``comparison.md`` (also printed)
 and, per shared scenario, ``<scenario>_compare.png``: the median error against time of each run
@@ -181,6 +183,14 @@ def scenario_section(name: str, runs: dict[str, dict[str, dict]]) -> list[str]:
         *(_metrics_row(label, r) for label, r in have.items()),
         "",
     ]
+    rules = {label: r.get("success_rule") for label, r in have.items()}
+    if len(set(rules.values())) > 1:  # e.g. a scan run from before the following condition
+        judged = ", ".join(
+            f"{label} version {r.get('judge_version', 1)} ({rules[label]})"
+            for label, r in have.items()
+        )
+        lines += [f"- Judged by different success rules, so the success counts differ in "
+                  f"meaning: {judged}.", ""]  # fmt: skip
     labels = list(have)
     base = have[labels[0]]
     for label in labels[1:]:

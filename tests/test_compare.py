@@ -138,3 +138,19 @@ def test_interrupted_comparison_keeps_what_finished_and_says_partial(tmp_path, m
     assert "admittance-rangecal - admittance" in text and "n = 1" in text
     (line,) = [x for x in text.splitlines() if x.startswith("- **admittance-rangecal**")]
     assert "PARTIAL" in line
+
+
+def test_runs_judged_by_different_success_rules_are_flagged(two_policies: Path) -> None:
+    """A scan run from before the following condition (judge version 1, no key) beside one
+    judged by version 2: the success counts mean different things, and the section says so."""
+    old, new = (
+        json.loads((two_policies / p / "paper-15" / "results.json").read_text())
+        for p in ("admittance", "admittance-rangecal")
+    )
+    same = C.scenario_section("paper-15", {"old": {"paper-15": old}, "new": {"paper-15": new}})
+    assert not any("different success rules" in line for line in same)
+    new = {**new, "judge_version": 2, "success_rule": old["success_rule"] + ", follow ratio >= 0.5"}
+    lines = C.scenario_section("paper-15", {"old": {"paper-15": old}, "new": {"paper-15": new}})
+    (line,) = [line for line in lines if "different success rules" in line]
+    assert f"old version 1 ({old['success_rule']})" in line
+    assert "new version 2 (" in line and "follow ratio >= 0.5)" in line
