@@ -429,7 +429,8 @@ def paper_section(results: dict[str, dict]) -> list[str]:
             bar = r.get("min_follow_ratio")
             follow = (
                 f" and on following it (follow ratio >= {bar:g}, judge version "
-                f"{r.get('judge_version')})"
+                f"{r.get('judge_version')}; median follow ratio here "
+                f"{fmt(_s(s, 'follow_ratio', 'median'))})"
                 if bar is not None
                 else ""
             )

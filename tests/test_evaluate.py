@@ -297,5 +297,5 @@ def test_results_and_report_say_what_made_them(tmp_path):
     # judged by version 2: the following condition, recorded so old results are told apart
     scan = _results(out, "scan")
     assert scan["judge_version"] == 2 and scan["min_follow_ratio"] == 0.5
-    assert "following it (follow ratio >= 0.5, judge version 2)" in report
+    assert "following it (follow ratio >= 0.5, judge version 2; median follow ratio here" in report
     assert "follow_ratio" in scan["episodes"][0]
