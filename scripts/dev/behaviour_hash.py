@@ -7,6 +7,12 @@ A refactor that must not change behaviour prints the same hashes before and afte
 ``--env-version 0`` hashes the ``-v0`` ids (their own reward; with ``--no-reward`` the same
 hashes as ``-v1``). Each variant runs the reference controller from seeds 0, 1, 2 with a
 random perturbation of its action (so the hash covers more than the controller's own path).
+
+The hashes are of the floats' bits, so they hold on one machine: another CPU (numpy's SIMD
+paths) or a pinned package at another version gives other hashes for the same code. Compare
+before and after on the same machine. Session 7's machine printed image 9ef9a2711f1287ed; the
+AMD EPYC of 2026-12-25 prints image 14eca00509ad95c0 for the same commit (6252423), whose
+main-job table is still the README's to the digit.
 """
 
 from __future__ import annotations
