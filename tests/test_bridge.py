@@ -143,10 +143,26 @@ def _run(
         final = twin.state() if twin.running() else None
         events = twin.events() if twin.running() else []
         stop_reason = twin.stop_reason() if twin.running() else "killed"
+        # a dead link's disconnects run on after close, holding the GIL (RtdeArm docstring):
+        # left running, they stood the next test's loop still for 1 s
+        assert arm.wait_closed(5.0)
     records = [json.loads(line) for line in log.getvalue().splitlines()]
     _check_limits(records)
     assert mp.active_children() == []  # no process left behind
+    _no_thread_left()
     return Run(result, records, final, t_fault[0], t_fault[1], t_end, events, stop_reason)
+
+
+def _no_thread_left(timeout_s: float = 3.0) -> None:
+    """No thread of a run (its policy worker, an RTDE call) outlives it by ``timeout_s``."""
+    t_end = time.monotonic() + timeout_s
+    left: list[str] = []
+    while time.monotonic() < t_end:
+        left = [t.name for t in threading.enumerate() if t.name.startswith(("policy", "rtde-"))]
+        if not left:
+            return
+        time.sleep(0.01)
+    pytest.fail(f"threads left behind by the run: {left}")
 
 
 def _check_limits(records: list[dict]) -> None:
@@ -840,3 +856,21 @@ def test_the_twin_command_injects_a_fault_when_asked() -> None:
             time.sleep(0.1)
     thread.join(10.0)
     assert done == [0]  # the kill stopped the twin's clock, so the command returned
+
+
+def test_the_policy_worker_ends_with_its_run() -> None:
+    """``PolicyRunner.close`` ends the worker after its call in progress: a bridge run had
+    left one thread, and its policy, behind for the life of the process."""
+    from inspect_env.real.bridge import PolicyRunner
+
+    class Slow:
+        def act(self, obs: Any) -> np.ndarray:
+            time.sleep(0.2)
+            return np.zeros(6)
+
+    runner = PolicyRunner(Slow())
+    action, _ = runner.act(None, 0.05, 1.0)  # late: the call is still running
+    assert action is None and runner.worker.is_alive()
+    runner.close()
+    runner.worker.join(2.0)
+    assert not runner.worker.is_alive()

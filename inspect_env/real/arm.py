@@ -19,7 +19,11 @@ the active TCP), ``kick()`` the watchdog, ``speed_stop()``, ``close()``.
 - ``speedL(R_base_cam v, R_base_cam w, accel)`` with ``R_base_cam`` from the live TCP pose;
 - every blocking call (speedStop, stopScript, disconnect) runs in a worker thread bounded
   by its own timeout; past it the link is marked dead and never used again; on a dead link
-  none is made and ``close`` returns at once.
+  none is made and ``close`` returns at once, its disconnects left to a daemon thread.
+  ur_rtde 1.6.5's disconnect holds the GIL while it runs (measured: every thread of the
+  process stood still for 1.0 s while a dead link's disconnects ran, a while after ``close``
+  had returned), so a program that runs the arm again in the same process (a test, a loop
+  that reconnects) calls ``wait_closed`` first; the ``bridge`` command exits instead.
 """
 
 from __future__ import annotations
@@ -304,6 +308,7 @@ class RtdeArm(ArmBackend):
         self._r: Any = None
         self.link = RtdeLinkMonitor(self.config.link_dead_s)
         self._closed = False
+        self._disconnecting: threading.Thread | None = None
         self._watchdog_armed = False
 
     def connect(self) -> RtdeArm:
@@ -429,11 +434,21 @@ class RtdeArm(ArmBackend):
                 pass
         ifaces = [(n, i) for n, i in (("control", self._c), ("receive", self._r)) if i is not None]
         if self.dead_reason:
-            threading.Thread(
+            self._disconnecting = threading.Thread(
                 target=self._disconnect, args=(ifaces,), name="rtde-disconnect", daemon=True
-            ).start()
+            )
+            self._disconnecting.start()
             return
         self._disconnect(ifaces)
+
+    def wait_closed(self, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` for the disconnects ``close`` left to a thread (a dead
+        link); True when none is running. See the module docstring for why it matters."""
+        if self._disconnecting is not None:
+            self._disconnecting.join(timeout_s)
+            if self._disconnecting.is_alive():
+                return False
+        return True
 
     def _disconnect(self, ifaces: list[tuple[str, Any]]) -> None:
         for name, iface in ifaces:

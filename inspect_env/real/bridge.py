@@ -64,16 +64,26 @@ class PolicyRunner:
     ``stall_s`` after it began, drops its answer (it is for an older observation) and asks
     again; if it has not answered by then, the policy has stalled."""
 
+    _CLOSE = object()  # the job that ends the worker
+
     def __init__(self, policy: Any) -> None:
         self.policy = policy
         self._jobs: queue.Queue[Any] = queue.Queue()
         self._results: queue.Queue[tuple[Any, BaseException | None]] = queue.Queue()
         self._pending_since: float | None = None
-        threading.Thread(target=self._work, name="policy", daemon=True).start()
+        self.worker = threading.Thread(target=self._work, name="policy", daemon=True)
+        self.worker.start()
+
+    def close(self) -> None:
+        """End the worker once its call in progress (if any) returns; each run had left one
+        thread and its policy behind, for as long as the process lived."""
+        self._jobs.put(self._CLOSE)
 
     def _work(self) -> None:
         while True:
             obs = self._jobs.get()
+            if obs is self._CLOSE:
+                return
             try:
                 self._results.put((self.policy.act(obs), None))
             except BaseException as exc:  # handed to the bridge, KeyboardInterrupt included
@@ -195,6 +205,7 @@ class Bridge:
         self.env, self.policy, self.log, self.duration_s = env, policy, log, duration_s
         self.recorder = recorder  # a recording.BridgeRecorder (--record DIR), or None
         self._t0 = time.monotonic()
+        self._runner: PolicyRunner | None = None
         self.cycles = 0
         self._log_lost = ""
         self._last_cycle: tuple[float, float] | None = None  # (monotonic, process CPU) [s]
@@ -246,6 +257,8 @@ class Bridge:
             )
         finally:
             self.env.close()
+            if self._runner is not None:
+                self._runner.close()
         if self.recorder is not None:
             self.recorder.close({"exit_code": result.exit_code, "reason": result.reason})
         self._write(
@@ -263,7 +276,7 @@ class Bridge:
     def _loop(self) -> BridgeResult:
         env = self.env
         cfg = env.supervisor.config
-        runner = PolicyRunner(self.policy)
+        runner = self._runner = PolicyRunner(self.policy)
         self.policy.reset()
         obs, info = env.reset()
         first, late = True, 0
