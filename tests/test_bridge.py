@@ -419,11 +419,14 @@ def test_the_loop_runs_on_a_frozen_heap_and_thaws_it_after() -> None:
     frozen: list[int] = []
 
     def look(k: int) -> None:
-        frozen.append(gc.get_freeze_count())
+        # a few cycles only: get_freeze_count walks the frozen list, 16-27 ms for 132k
+        # objects here, so a look every cycle made the policy late 5 cycles in a row (CI)
+        if k in (5, 15, 25):
+            frozen.append(gc.get_freeze_count())
 
     run = _run(40, Scripted(look), 1.0)
     assert run.result.exit_code == EXIT_OK, run.result.message
-    assert len(frozen) > 10 and min(frozen) > 10_000  # the imports, the model, the policy
+    assert len(frozen) == 3 and min(frozen) > 10_000  # the imports, the model, the policy
     assert gc.get_freeze_count() == 0
 
 
