@@ -53,7 +53,7 @@ from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
 from inspect_env.envs.calibration_file import resolve_calibration
-from inspect_env.envs.cli_options import add_env_options, add_part_arguments
+from inspect_env.envs.cli_options import add_env_option, add_env_options, add_part_arguments
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
@@ -222,6 +222,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="the image-free ROI ray cast: mj_multiRay (default) or the analytic one "
         "(inspect_env.sensing.analytic_ray; faster on height fields, figures change slightly)",
     )
+    add_env_option(
+        p, "depth_obs_source", flag="--depth-obs", default=None,
+        help="the image env's depth observation: render or raycast (its pixels alone); "
+        "default: as a pixels policy's run config records it, else render",
+    )  # fmt: skip
     add_part_arguments(p)
     add_scale_out_arguments(p)
     add_stress_arguments(p)
@@ -354,10 +359,14 @@ def episode_jobs(
     policy: Any, scenarios: list[Scenario], args: argparse.Namespace, image: bool
 ) -> list[tuple[Any, int]]:
     """``(EpisodeJob, episodes)`` per scenario for ``policy``: the run options and the env
-    overrides of the flags (``--raycast``, ``--calibration``, the part flags)."""
+    overrides of the flags (``--raycast``, ``--calibration``, ``--depth-obs``, the part flags)
+    over the env options the policy records (a pixels policy's depth observation)."""
     from inspect_env.evaluation import parallel
 
-    flags = (*raycast_override(args), *calibration_override(args))
+    own = dict(getattr(policy, "env", ()))
+    if image and getattr(args, "depth_obs", None) is not None:
+        own["depth_obs_source"] = args.depth_obs
+    flags = (*own.items(), *raycast_override(args), *calibration_override(args))
     return [
         (
             parallel.EpisodeJob(
@@ -368,7 +377,7 @@ def episode_jobs(
                 duration_s=args.duration,
                 estimator=args.estimator,
                 perception_model=args.perception,
-                env=tuple(sorted((*flags, *part_overrides(args, sc)))),
+                env=tuple(sorted(dict((*flags, *part_overrides(args, sc))).items())),
                 reference=policy.spec == "admittance",
             ),
             args.episodes or sc.default_episodes,

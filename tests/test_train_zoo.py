@@ -45,7 +45,9 @@ def _tiny_run(path: Path, out: Path, seeds=("3",)) -> int:
 def test_shipped_files_are_valid_for_their_algorithm():
     assert {p.name for p in FILES} >= {"ppo.yml", "ppo_residual.yml", "sac_residual.yml"}
     for path in FILES:
-        hp = zoo.load_hyperparams(path, "InspectSurfaceLite-v1", path.stem.split("_")[0])
+        env_id = "InspectSurface-v1" if "pixels" in path.stem else "InspectSurfaceLite-v1"
+        assert list(zoo.read_yaml(path)) == [env_id]
+        hp = zoo.load_hyperparams(path, env_id, path.stem.split("_")[0])
         assert zoo.wrapper_options(hp, PolicyIO) is not None
 
 
@@ -80,7 +82,8 @@ def test_each_file_trains_and_writes_model_config_eval_and_curves(runs):
     for stem, folder in runs.items():
         seed = folder / "seed3"
         cfg = json.loads((seed / "tiny.json").read_text())
-        assert cfg["policy_io"]["mode"] == ("residual" if "residual" in stem else "direct")
+        mode = "residual" if "residual" in stem else "pixels" if "pixels" in stem else "direct"
+        assert cfg["policy_io"]["mode"] == mode
         assert cfg["timesteps_trained"] >= 256 and cfg["hyperparams"]["n_envs"] == 2
         assert (seed / "tiny.zip").is_file() and (seed / "eval.csv").is_file()
         assert (folder / "curve.png").is_file() and (folder / "curve.csv").is_file()
@@ -92,17 +95,18 @@ def _acts_as_sb3_behind_policy_io(path: Path, loaded, seed: int, steps: int) -> 
     """The loaded policy's actions equal the SB3 model's through the training wrapper."""
     policy, io = ModelPolicy(loaded), loaded.io
     model = getattr(sb3, loaded.algorithm).load(str(path), device="cpu")
-    env = gym.make("InspectSurfaceLite-v1", perception_model="surrogate")
-    wrapped = PolicyIO(
-        gym.make("InspectSurfaceLite-v1", perception_model="surrogate"), **io.as_dict()
-    )
+    kw = {"perception_model": "surrogate"}
+    if io.mode == "pixels":  # the image env, observed as the run config records it
+        kw = {"perception_model": "pipeline", **dict(loaded.env_options())}
+    env = gym.make(loaded.env_id, **kw)
+    wrapped = PolicyIO(gym.make(loaded.env_id, **kw), **io.as_dict())
     obs, _ = env.reset(seed=seed)
     vec, _ = wrapped.reset(seed=seed)
     policy.reset()
     for _ in range(steps):
         a = policy.act(obs)
         raw = model.predict(vec, deterministic=True)[0]
-        if io.mode == "direct":
+        if io.mode in ("direct", "pixels"):
             np.testing.assert_array_equal(a, direct_action(raw, io))
         else:
             inner = wrapped.env  # the ResidualWrapper: same base action, same composition

@@ -5,6 +5,7 @@ wires them).
 * :class:`Harness` evaluates the deterministic policy every ``--eval-every`` env steps and at the
   end, appends a row of :data:`EVAL_FIELDS` to ``eval.csv``, logs ``eval/<metric>`` to
   TensorBoard and keeps the best evaluation as ``best.zip`` and ``best.json``.
+* :class:`WallClockLimit` stops training after ``--max-wall-s`` seconds.
 * A ``CheckpointCallback`` saves ``checkpoints/<name>_<steps>_steps.zip``.
 
 These classes know nothing of envs or policies: the evaluation comes in as a function of the
@@ -111,6 +112,22 @@ class Harness(BaseCallback):
         if self.last_eval != self.num_timesteps:  # not evaluated at this step already
             self._evaluate()
         self.bar.close()
+
+
+class WallClockLimit(BaseCallback):
+    """Stop training once ``max_wall_s`` seconds have passed since it started (checked at every
+    env step, so a PPO update already under way finishes first); the run then ends as at its
+    last step (the harness's final evaluation, the model saved)."""
+
+    def __init__(self, max_wall_s: float) -> None:
+        super().__init__()
+        self.max_wall_s = max_wall_s
+
+    def _on_training_start(self) -> None:
+        self.t0 = time.time()
+
+    def _on_step(self) -> bool:
+        return time.time() - self.t0 < self.max_wall_s
 
 
 class CriticBurnIn(BaseCallback):

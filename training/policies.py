@@ -52,8 +52,10 @@ from inspect_env.envs.observation import ObservationConfig, observation_space
 from inspect_env.envs.registration import env_id as registered_id
 from inspect_env.envs.registration import version_mismatch
 from inspect_env.training.policy_io import (
+    DEPTH_KEY,
     PolicyIOConfig,
     direct_action,
+    pixels_observation,
     policy_observation,
     residual_action,
 )
@@ -95,6 +97,15 @@ class LoadedModel:
         recorded = self.run_config.get("env_id")
         return str(recorded) if recorded is not None else None
 
+    def env_options(self) -> tuple[tuple[str, Any], ...]:
+        """The env options a pixels policy observes through, as its run config records them
+        (``env``: ``depth_obs_source``, ``raycast_method``), for the harness to build the same
+        observation; () for every other policy."""
+        if self.io is None or self.io.mode != "pixels":
+            return ()
+        env = self.run_config.get("env") or {}
+        return tuple(sorted((k, env[k]) for k in PIXELS_ENV_KEYS if k in env))
+
     def describe(self) -> dict[str, Any]:
         r = self.residual
         return {
@@ -104,6 +115,7 @@ class LoadedModel:
             "residual_scale": None if r is None else r.scale,
             "interface": None if self.io is None else self.io.mode,
             "trained_on": self.env_id,
+            **({"env": dict(self.env_options())} if self.env_options() else {}),
         }
 
 
@@ -118,6 +130,7 @@ def warn_on_version(loaded: LoadedModel, env_id: str | None = None) -> str | Non
     return message
 
 
+PIXELS_ENV_KEYS = ("depth_obs_source", "raycast_method")  # how a pixels policy's image is made
 RUN_CONFIG_ENTRY = "inspect_env_run_config.json"  # the run config inside the model's zip
 
 
@@ -338,14 +351,23 @@ def _io_of(run_config: Mapping[str, Any], path: Path) -> PolicyIOConfig | None:
 def _load_io_model(path: Path, run_config: dict[str, Any], io: PolicyIOConfig) -> LoadedModel:
     """A model behind :class:`inspect_env.training.policy_io.PolicyIO`, checked against its
     vector layout."""
-    model, algorithm = _sb3_load(path, run_config.get("algorithm"), _zip_data(path))
+    data = _zip_data(path)
+    obs_type = _TYPE_NAME.search(_recorded(data.get("observation_space"), ":type:") or "")
+    want_type = "Dict" if io.mode == "pixels" else "Box"
+    if obs_type is not None and obs_type.group(1) != want_type:
+        raise ModelError(
+            f"policy file {path} does not match its run config's interface ({io.mode}, "
+            f"inspect_env.training.policy_io): it observes a {obs_type.group(1)}, the interface "
+            f"gives a {want_type}; refused before unpickling it"
+        )
+    model, algorithm = _sb3_load(path, run_config.get("algorithm"), data)
     res = io.residual_config()
     want_obs = io_observation_space(io)
     want_act = gym.spaces.Box(-1.0, 1.0, (io.action_size,), np.float32)
     problems = [
         msg
         for msg in (
-            _box_mismatch("observation", model.observation_space, want_obs),
+            *_io_obs_mismatches(model.observation_space, want_obs),
             _box_mismatch("action", model.action_space, want_act),
         )
         if msg
@@ -355,7 +377,25 @@ def _load_io_model(path: Path, run_config: dict[str, Any], io: PolicyIOConfig) -
             f"policy file {path} does not match its run config's interface ({io.mode}, "
             f"inspect_env.training.policy_io): " + "; ".join(problems)
         )
-    return LoadedModel(model, algorithm, path, run_config, res, False, io)
+    return LoadedModel(model, algorithm, path, run_config, res, io.mode == "pixels", io)
+
+
+def _io_obs_mismatches(got: Any, want: gym.spaces.Box | gym.spaces.Dict) -> list[str | None]:
+    """The differences of a model's observation space from a ``policy_io`` one: a Box, or mode
+    pixels' Dict (whose image SB3 keeps channel-first, (1, h, w), for its CNN)."""
+    if isinstance(want, gym.spaces.Box):
+        return [_box_mismatch("observation", got, want)]
+    if not isinstance(got, gym.spaces.Dict) or set(got.spaces) != set(want.spaces):
+        keys = list(getattr(got, "spaces", {})) or got
+        return [f"observation: model takes {keys}, the interface gives keys {list(want.spaces)}"]
+    problems = []
+    for key, space in want.spaces.items():
+        model_space = got.spaces[key]
+        if key == DEPTH_KEY and isinstance(model_space, gym.spaces.Box):
+            if model_space.shape == (space.shape[2], *space.shape[:2]):  # (c, h, w)
+                space = gym.spaces.Box(0, 255, model_space.shape, np.uint8)
+        problems.append(_box_mismatch(f"observation[{key!r}]", model_space, space))
+    return problems
 
 
 def load_model(path: str | Path) -> LoadedModel:
@@ -430,6 +470,9 @@ class ModelPolicy:
         self, observation: Mapping[str, NDArray], io: PolicyIOConfig, res: ResidualConfig | None
     ) -> NDArray[np.float32]:
         """The :mod:`training.policy_io` path: the same vector and action maps as training."""
+        if io.mode == "pixels":
+            obs = pixels_observation(observation, io)
+            return direct_action(self.loaded.model.predict(obs, deterministic=True)[0], io)
         if self.base is None or res is None:
             a = self.loaded.model.predict(policy_observation(observation, io), deterministic=True)
             return direct_action(a[0], io)
@@ -455,6 +498,7 @@ class ResolvedPolicy:
     description: str
     details: Any
     needs_image: bool = False
+    env: tuple[tuple[str, Any], ...] = ()  # env options it needs (LoadedModel.env_options)
 
 
 def _named(spec: str) -> ResolvedPolicy:
@@ -502,7 +546,7 @@ def resolve_policy(spec: str | Path, env_id: str | None = None) -> ResolvedPolic
             return ModelPolicy(loaded, controller, ctrl_dt_s)
 
         details = loaded.describe()
-        return ResolvedPolicy(spec, make, spec, details, loaded.needs_image)
+        return ResolvedPolicy(spec, make, spec, details, loaded.needs_image, loaded.env_options())
     if ":" in spec:
         return _importable(spec)
     raise InspectEnvError(

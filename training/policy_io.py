@@ -50,6 +50,16 @@ Mode ``direct`` (no base controller): ``v_P = a[:3] v_max``, ``w = a[3:] w_max``
 Gaussian cannot fling the camera off the surface (the env's own scale is 0.25 m/s and 1 rad/s
 per unit, 2.5 and 3 times the task's limits).
 
+Mode ``pixels`` (issue 26): the direct action map, but the observation is a Dict of the depth
+image alone and the policy's previous action, nothing from the perception pipeline::
+
+    "depth":       (h, w, 1) uint8, the env's depth image as it is (``observation.encode_depth``)
+    "prev_action": (2,) float32, the executed tilt of the previous step over w_max, in [-1, 1]
+                   (read back from the env's ``prev_action``, so it needs no state)
+
+It needs the image env (``InspectSurface-v1``); SB3's ``MultiInputPolicy`` puts its NatureCNN on
+the image (scaled by 1/255) and concatenates the previous action.
+
 Mode ``residual``: the policy's twist about P in the env's action units (``a[:3]`` x 0.25 m/s,
 ``a[3:]`` x 1 rad/s), moved to B, is the residual ``r`` of
 :class:`inspect_env.training.residual.ResidualWrapper` (executed = ``limit(a_base + scale * gate *
@@ -73,12 +83,14 @@ from inspect_env.core.config import from_mapping, require
 from inspect_env.core.constants import ACTION_ANGULAR_SCALE_RADPS, ACTION_LINEAR_SCALE_MPS
 from inspect_env.core.errors import ActionError, ConfigError
 from inspect_env.core.task import TASK
+from inspect_env.envs.observation import ObservationConfig
 from inspect_env.training.residual import BASE_KEY, ResidualConfig, ResidualWrapper, limit_action
 
-MODES = ("direct", "residual")
+MODES = ("direct", "residual", "pixels")
 TWIST_POINTS = ("pivot", "camera")
 DOFS = ("tilt", "twist")
 OBS_CLIP = 10.0
+DEPTH_KEY, PREV_KEY = "depth", "prev_action"  # the keys of mode pixels' observation
 _COMMON = (
     ("error_coarse", 2), ("error_fine", 2), ("error_norm", 1), ("normal_cam", 3),
     ("pivot_cam", 3), ("perception_valid", 1), ("perception_quality", 3),
@@ -91,8 +103,9 @@ class PolicyIOConfig:
     """The policy's interface.
 
     Attributes:
-        mode: ``"direct"`` (the policy commands the twist) or ``"residual"`` (on the
-            admittance law, through ``ResidualWrapper``).
+        mode: ``"direct"`` (the policy commands the twist), ``"residual"`` (on the
+            admittance law, through ``ResidualWrapper``) or ``"pixels"`` (the direct action
+            from the depth image and the previous action alone; ``dofs`` tilt only).
         dofs: ``"tilt"``: the policy's action is ``(w_x, w_y)`` only (2-D: roll and the
             translation of P stay 0, they are the operator's); ``"twist"``: all six.
         twist_point: ``"pivot"`` or ``"camera"``, the point the policy's twist is about.
@@ -146,6 +159,10 @@ class PolicyIOConfig:
             self.mode == "residual" or not self.residual,
             "residual options are for mode 'residual' only",
         )
+        require(
+            self.mode != "pixels" or self.dofs == "tilt",
+            f"mode 'pixels' commands the tilt only (dofs 'tilt'), got dofs {self.dofs!r}",
+        )
         self.residual_config()  # validate
 
     @property
@@ -184,6 +201,8 @@ class PolicyIOConfig:
 
 def feature_names(cfg: PolicyIOConfig) -> list[tuple[str, int]]:
     """``(name, size)`` of the observation vector's parts, in order (module docstring)."""
+    if cfg.mode == "pixels":
+        raise ConfigError("mode 'pixels' has no observation vector: see pixels_space")
     return [*_COMMON, ("base_twist", 6)] if cfg.mode == "residual" else list(_COMMON)
 
 
@@ -191,9 +210,42 @@ def observation_size(cfg: PolicyIOConfig) -> int:
     return sum(n for _, n in feature_names(cfg))
 
 
-def observation_space(cfg: PolicyIOConfig) -> gym.spaces.Box:
+def pixels_space(
+    cfg: PolicyIOConfig, depth_shape: tuple[int, ...] | None = None
+) -> gym.spaces.Dict:
+    """Mode pixels' observation space; ``depth_shape`` (h, w) of the env's image (default: the
+    env's default layout, ``ObservationConfig``)."""
+    h, w = depth_shape[:2] if depth_shape is not None else ObservationConfig().depth_shape
+    return gym.spaces.Dict(
+        {
+            DEPTH_KEY: gym.spaces.Box(0, 255, (h, w, 1), np.uint8),
+            PREV_KEY: gym.spaces.Box(-1.0, 1.0, (cfg.action_size,), np.float32),
+        }
+    )
+
+
+def observation_space(cfg: PolicyIOConfig) -> gym.spaces.Box | gym.spaces.Dict:
+    """The policy's observation space: the scaled vector, or mode pixels' Dict."""
+    if cfg.mode == "pixels":
+        return pixels_space(cfg)
     n = observation_size(cfg)
     return gym.spaces.Box(-OBS_CLIP, OBS_CLIP, (n,), np.float32)
+
+
+def pixels_observation(obs: Mapping[str, NDArray], cfg: PolicyIOConfig) -> dict[str, NDArray]:
+    """Mode pixels' observation from an env observation: the depth image as it is and the
+    previous executed tilt over w_max (``prev_action``'s w_x, w_y), clipped to [-1, 1]."""
+    if DEPTH_KEY not in obs:
+        raise ConfigError(
+            "a pixels policy needs the depth image: use the image env (InspectSurface-v1, "
+            "include_depth=True)"
+        )
+    tilt = _twist_scaled(obs[PREV_KEY], cfg)[3:5]
+    tilt[~np.isfinite(tilt)] = 0.0
+    return {
+        DEPTH_KEY: np.asarray(obs[DEPTH_KEY], dtype=np.uint8),
+        PREV_KEY: np.clip(tilt, -1.0, 1.0).astype(np.float32),
+    }
 
 
 def _twist_scaled(action: NDArray, cfg: PolicyIOConfig) -> NDArray:
@@ -294,11 +346,22 @@ class PolicyIO(gym.Wrapper):
         res = self.io.residual_config()
         inner = env if res is None else ResidualWrapper(env, res)
         super().__init__(inner)
-        self.observation_space = observation_space(self.io)
+        depth = getattr(env.observation_space, "spaces", {}).get(DEPTH_KEY)
+        if self.io.mode == "pixels":
+            if depth is None:
+                raise ConfigError(
+                    "PolicyIO mode 'pixels' needs the depth image: wrap the image env "
+                    "(InspectSurface-v1), not the image-free one"
+                )
+            self.observation_space = pixels_space(self.io, depth.shape)
+        else:
+            self.observation_space = observation_space(self.io)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.io.action_size,), np.float32)
         self._last_action = np.zeros(self.io.action_size)
 
-    def _obs(self, obs: Mapping[str, NDArray]) -> NDArray[np.float32]:
+    def _obs(self, obs: Mapping[str, NDArray]) -> NDArray[np.float32] | dict[str, NDArray]:
+        if self.io.mode == "pixels":
+            return pixels_observation(obs, self.io)
         return policy_observation(obs, self.io, obs.get(BASE_KEY))
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -308,7 +371,7 @@ class PolicyIO(gym.Wrapper):
 
     def step(self, action):
         policy_action = action
-        if self.io.mode == "direct":
+        if self.io.mode in ("direct", "pixels"):
             action = direct_action(action, self.io)
         else:
             action = residual_action(action, self.io)

@@ -55,12 +55,12 @@ from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
 from inspect_env.envs.cli_options import add_env_option, add_env_options
-from inspect_env.envs.registration import LITE_ENV_ID
+from inspect_env.envs.registration import ENV_ID, LITE_ENV_ID
 from inspect_env.training import zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
 EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
-ENV_IDS = (LITE_ENV_ID,)  # image-free: PolicyIO builds a vector observation
+ENV_IDS = (LITE_ENV_ID, ENV_ID)  # image-free (PolicyIO's vector), with the image (mode pixels)
 HYPERPARAMS = Path(__file__).resolve().parent / "hyperparams"  # the shipped files
 DEFAULT_CONFIG = "ppo_residual.yml"  # the recommended set-up: PPO residual on the paper's law
 
@@ -141,7 +141,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path(DEFAULT_CONFIG),
         help="rl-zoo3 hyperparameter file (.yml): a path, or the name of a shipped one",
     )
-    add("--env", default=LITE_ENV_ID, choices=ENV_IDS, help="env id in the file")
+    add(
+        "--env",
+        default=None,
+        choices=ENV_IDS,
+        help=f"env id in the file; default: the file's only one, else {LITE_ENV_ID}",
+    )
     add("--algo", choices=zoo.ALGOS, default=None, help="algorithm; default: from the file name")
     add("--seed", type=int, nargs="+", default=[0], help="one training run per seed")
     add(
@@ -173,9 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
         p,
         "perception_model",
         flag="--eval-perception",
-        default="surrogate",
+        default=None,
         help="perception of the learning-curve evaluations: the fast stand-in the shipped "
-        "files train on, or the depth image + estimator (about 6x slower); held-out results: "
+        "vector files train on, or the depth image + estimator (about 6x slower); default: the "
+        "training envs' (the file's perception_model, else surrogate); held-out results: "
         "inspect-env eval, which uses the pipeline",
     )
     add_env_options(
@@ -183,6 +189,14 @@ def build_parser() -> argparse.ArgumentParser:
         "arm and camera: this calibration file (inspect-env calibrate ... --out FILE) in every "
         "env; overrides a calibration: in the file's env_kwargs"},
     )  # fmt: skip
+    add(
+        "--max-wall-s",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop a seed's training after S seconds of wall time (at the next env step; its "
+        "model is then evaluated and saved as at the end, the json records the steps trained)",
+    )
     add("--torch-threads", type=int, default=1, help="torch CPU threads")
     add(
         "--ray",
@@ -240,6 +254,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
         parser.error(f"unrecognized arguments: {' '.join(unknown)}")
     args.config = resolve_config(args.config)
     args.algo = algo_of(args)
+    if args.env is None:
+        ids = list(zoo.read_yaml(args.config))
+        args.env = ids[0] if len(ids) == 1 and ids[0] in ENV_IDS else LITE_ENV_ID
     hp = zoo.load_hyperparams(args.config, args.env, args.algo, zoo.overrides(args.hyperparams))
     if zoo.wrapper_options(hp, PolicyIO) is None:
         raise ConfigError(
@@ -253,6 +270,7 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
             "normalize must not normalise observations (PolicyIO scales them, and a saved "
             'policy carries no running statistics): use "dict(norm_obs=False, norm_reward=True)"'
         )
+    _check_env(args, hp)
     _calibrate(args, hp)
     if args.timesteps is not None:
         hp["n_timesteps"] = args.timesteps
@@ -260,6 +278,8 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
         hp["n_envs"] = args.n_envs
     if int(hp["n_timesteps"]) < 1 or int(hp.get("n_envs", 1)) < 1:
         raise ConfigError("n_timesteps and n_envs must be >= 1")
+    if args.max_wall_s is not None and not (math.isfinite(args.max_wall_s) and args.max_wall_s > 0):
+        raise ConfigError(f"--max-wall-s must be a number of seconds > 0, got {args.max_wall_s}")
     args.timesteps_asked = int(hp["n_timesteps"])
     hp["n_timesteps"], note = plan_timesteps(args.algo, hp, args.timesteps_asked)
     if note:
@@ -268,6 +288,27 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
             f"asked ({note})"
         )
     return args, hp
+
+
+def _check_env(args: argparse.Namespace, hp: dict[str, Any]) -> None:
+    """The env id fits the interface (the image env for mode pixels, the image-free one for the
+    vector modes), and ``--eval-perception`` defaults to the training envs' perception;
+    ``ConfigError`` on a mismatch, before anything runs."""
+    pixels = io_config(hp).mode == "pixels"
+    want = ENV_ID if pixels else LITE_ENV_ID
+    if args.env != want:
+        raise ConfigError(
+            f"--config {args.config}: PolicyIO mode {io_config(hp).mode!r} trains on {want}, "
+            f"the file's entry is for {args.env}"
+        )
+    trained = (hp.get("env_kwargs") or {}).get("perception_model", "surrogate")
+    if args.eval_perception is None:
+        args.eval_perception = trained
+    if pixels and args.eval_perception == "surrogate":
+        raise ConfigError(
+            "--eval-perception surrogate makes no depth image, which a pixels policy needs: "
+            "use --eval-perception pipeline"
+        )
 
 
 def _calibrate(args: argparse.Namespace, hp: dict[str, Any]) -> None:
@@ -337,7 +378,7 @@ def eval_env_kwargs(hp: dict[str, Any], perception: str) -> dict[str, Any]:
     reward and episode length), with ``perception``."""
     kw = {k: v for k, v in (hp.get("env_kwargs") or {}).items()}
     kw = {k: v for k, v in kw.items() if k not in ("reward", "max_episode_steps")}
-    kw.update(include_depth=False, perception_model=perception)
+    kw.update(include_depth=io_config(hp).mode == "pixels", perception_model=perception)
     return kw
 
 
@@ -352,8 +393,9 @@ def evaluator(args: argparse.Namespace, hp: dict[str, Any], run_config: dict[str
 
     def evaluate(model: Any) -> dict[str, float]:
         loaded = LoadedModel(
-            model, args.algo.upper(), Path("."), run_config, io.residual_config(), False, io
-        )
+            model, args.algo.upper(), Path("."), run_config, io.residual_config(),
+            io.mode == "pixels", io,
+        )  # fmt: skip
         return evaluate_policy(ModelPolicy(loaded), spec)
 
     return evaluate
@@ -395,7 +437,7 @@ def baseline_eval(args: argparse.Namespace, hp: dict[str, Any]) -> dict[str, flo
 
 
 def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> Path:
-    from inspect_env.training.callbacks import Harness, write_json
+    from inspect_env.training.callbacks import Harness, WallClockLimit, write_json
     from inspect_env.training.policies import run_config_path
 
     class HarnessFromZero(Harness):
@@ -417,12 +459,16 @@ def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> 
         evaluate = evaluator(args, hp, run_config)
         harness = HarnessFromZero(steps, args.eval_every, out, run_config, evaluate)
         extra = [cls(**kwargs) for cls, kwargs in zoo.callbacks(hp)]  # the file's, first
+        if args.max_wall_s is not None:
+            extra.append(WallClockLimit(args.max_wall_s))
         model.learn(steps, callback=[*extra, harness])
     finally:
         venv.close()
     path = out / f"{args.name}.zip"
     model.save(path)
     run_config.update(wall_time_s=time.time() - t0, timesteps_trained=model.num_timesteps)
+    if args.max_wall_s is not None:
+        run_config["max_wall_s"] = args.max_wall_s
     write_json(run_config_path(path), run_config)
     return path
 

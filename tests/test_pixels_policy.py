@@ -1,0 +1,166 @@
+"""PolicyIO mode ``pixels`` (issue 26 item 1): the depth image and the previous action, nothing
+from the perception pipeline; the direct action map; a tiny trained zip through
+``inspect-env eval --policy`` and a model with another interface refused."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from inspect_env.core.constants import ACTION_ANGULAR_SCALE_RADPS
+from inspect_env.core.errors import ConfigError, ModelError
+from inspect_env.evaluation import harness
+from inspect_env.training import train
+from inspect_env.training.policies import ModelPolicy, load_model, resolve_policy
+from inspect_env.training.policy_io import (
+    PolicyIO,
+    PolicyIOConfig,
+    direct_action,
+    observation_space,
+    pixels_observation,
+)
+
+torch.set_num_threads(1)
+PIXELS = PolicyIOConfig(mode="pixels")
+RAYCAST = {"depth_obs_source": "raycast", "raycast_method": "analytic"}
+PERCEPTION_KEYS = ("normal_cam", "pivot_cam", "perception_valid", "perception_quality",
+                   "error_cam")  # fmt: skip
+
+
+def _image_env(**kw) -> gym.Env:
+    return gym.make("InspectSurface-v1", **RAYCAST, **kw)
+
+
+def test_observation_is_the_image_and_the_previous_action_only():
+    space = observation_space(PIXELS)
+    assert isinstance(space, gym.spaces.Dict) and set(space.spaces) == {"depth", "prev_action"}
+    assert space["depth"].shape == (60, 106, 1) and space["depth"].dtype == np.uint8
+    assert space["prev_action"].shape == (2,)
+    env = PolicyIO(_image_env(), mode="pixels")
+    obs, _ = env.reset(seed=3)
+    assert env.observation_space == space and space.contains(obs)
+    assert not set(PERCEPTION_KEYS) & set(obs)
+    raw = _image_env()  # the same image as the env's own observation, same seed
+    raw_obs, _ = raw.reset(seed=3)
+    np.testing.assert_array_equal(obs["depth"], raw_obs["depth"])
+    assert 0 < np.count_nonzero(obs["depth"]) and np.ptp(obs["depth"]) > 0  # a real image
+    env.close()
+    raw.close()
+
+
+def test_the_observation_ignores_every_perception_field():
+    rng = np.random.default_rng(0)
+    depth = rng.integers(0, 256, (60, 106, 1), dtype=np.uint8)
+    w = 0.5 * PIXELS.w_max_radps / ACTION_ANGULAR_SCALE_RADPS  # half the tilt rate about x
+    base = {"depth": depth, "prev_action": np.array([0, 0, 0, w, -2 * w, 0], np.float32)}
+    x = pixels_observation(base, PIXELS)
+    np.testing.assert_array_equal(x["depth"], depth)
+    np.testing.assert_allclose(x["prev_action"], [0.5, -1.0], rtol=1e-5)
+    noisy = {**base, **{k: rng.normal(size=3).astype(np.float32) for k in PERCEPTION_KEYS}}
+    y = pixels_observation(noisy, PIXELS)
+    np.testing.assert_array_equal(y["depth"], x["depth"])
+    np.testing.assert_array_equal(y["prev_action"], x["prev_action"])
+
+
+def test_the_previous_action_is_the_executed_tilt_read_back():
+    env = PolicyIO(_image_env(), mode="pixels")
+    env.reset(seed=4)
+    for a in ([0.3, -0.6], [1.0, 1.0], [-0.2, 0.0]):
+        obs, *_ = env.step(np.array(a, np.float32))
+        executed = direct_action(np.array(a), PIXELS)  # [1, 1] is scaled down to v_max
+        want = executed[3:5] * ACTION_ANGULAR_SCALE_RADPS / PIXELS.w_max_radps
+        np.testing.assert_allclose(obs["prev_action"], want, rtol=1e-4, atol=1e-6)
+    env.close()
+
+
+def test_the_action_map_is_the_direct_one():
+    env = PolicyIO(_image_env(), mode="pixels")
+    env.reset(seed=5)
+    sent = []
+    inner_step = env.env.step
+    env.env.step = lambda action: (sent.append(np.asarray(action)), inner_step(action))[1]
+    a = np.array([0.7, -0.4], np.float32)
+    env.step(a)
+    np.testing.assert_array_equal(sent[0], direct_action(a, PIXELS))
+    env.close()
+
+
+def test_bad_set_ups_are_refused():
+    with pytest.raises(ConfigError, match="needs the depth image"):
+        PolicyIO(gym.make("InspectSurfaceLite-v1", perception_model="surrogate"), mode="pixels")
+    with pytest.raises(ConfigError, match="tilt only"):
+        PolicyIOConfig(mode="pixels", dofs="twist")
+    with pytest.raises(ConfigError, match="needs the depth image"):
+        pixels_observation({"prev_action": np.zeros(6, np.float32)}, PIXELS)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    """A tiny pixels PPO trained with the shipped file (2 envs, 128 steps)."""
+    out = tmp_path_factory.mktemp("pixels")
+    argv = ["--config", "ppo_pixels.yml", "--seed", "3", "--timesteps", "128", "--n-envs", "2",
+            "--eval-every", "128", "--eval-episodes", "1", "--eval-s", "0.3", "--out", str(out),
+            "--name", "tiny", "--hyperparams", "n_steps:64", "batch_size:64", "n_epochs:1",
+            "policy_kwargs:dict(net_arch=[8])"]  # fmt: skip
+    assert train.main(argv) == 0
+    return out / "seed3" / "tiny.zip"
+
+
+def test_a_trained_zip_loads_with_its_interface_and_acts_as_in_training(tiny):
+    cfg = json.loads(tiny.with_suffix(".json").read_text())
+    assert cfg["env_id"] == "InspectSurface-v1" and cfg["policy_io"]["mode"] == "pixels"
+    assert cfg["env"]["include_depth"] and cfg["env"]["depth_obs_source"] == "raycast"
+    loaded = load_model(tiny)
+    assert loaded.needs_image and loaded.io.mode == "pixels"
+    assert dict(loaded.env_options()) == RAYCAST
+    resolved = resolve_policy(tiny)
+    assert resolved.needs_image and dict(resolved.env) == RAYCAST
+    policy = ModelPolicy(loaded)
+    env = _image_env()
+    obs, _ = env.reset(seed=7)
+    for _ in range(5):
+        a = policy.act(obs)
+        raw = loaded.model.predict(pixels_observation(obs, loaded.io), deterministic=True)[0]
+        np.testing.assert_array_equal(a, direct_action(raw, loaded.io))
+        obs = env.step(a)[0]
+    env.close()
+
+
+def test_eval_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_path):
+    out = tmp_path / "ev"
+    argv = ["--policy", str(tiny), "--scenario", "randomised", "--episodes", "1",
+            "--duration", "0.3", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
+    assert harness.main(argv) == 0
+    res = json.loads((out / "randomised" / "results.json").read_text())
+    assert res["env"]["image"] and res["policy"]["interface"] == "pixels"
+    assert res["env"]["options"]["depth_obs_source"] == "raycast"
+    assert res["summary"]["n_episodes"] == 1
+    rendered = tmp_path / "ev_render"
+    assert harness.main([*argv[:-1], str(rendered), "--depth-obs", "render"]) == 0
+    res = json.loads((rendered / "randomised" / "results.json").read_text())
+    assert res["env"]["options"]["depth_obs_source"] == "render"
+
+
+def test_a_model_with_another_interface_is_refused(tiny, tmp_path):
+    shutil.copy(tiny, tmp_path / "m.zip")
+    cfg = json.loads(tiny.with_suffix(".json").read_text())
+    cfg["policy_io"] = {"mode": "direct"}
+    (tmp_path / "m.json").write_text(json.dumps(cfg))
+    with pytest.raises(ModelError, match="observes a Dict, the interface gives a Box"):
+        load_model(tmp_path / "m.zip")
+
+
+def test_training_a_pixels_file_on_the_image_free_env_is_refused(tmp_path, capsys):
+    argv = ["--config", "ppo_pixels.yml", "--env", "InspectSurfaceLite-v1",
+            "--out", str(tmp_path)]  # fmt: skip
+    assert train.main(argv) == 2
+    assert "no entry for env 'InspectSurfaceLite-v1'" in capsys.readouterr().err
+    argv = ["--config", "ppo_pixels.yml", "--eval-perception", "surrogate", "--out", str(tmp_path)]
+    assert train.main(argv) == 2
+    assert "makes no depth image" in capsys.readouterr().err
