@@ -402,12 +402,14 @@ def run_policy(
     from inspect_env.evaluation import parallel
 
     image = bool(args.image or policy.needs_image)
+    jobs = episode_jobs(policy, scenarios, args, image)
+    depth_obs = dict(jobs[0][0].env).get("depth_obs_source", "render") if jobs else "render"
+    header = R.run_header(R.policy_name(policy.details), args.noise, image, out, depth_obs)
     print(
-        f"{R.run_header(R.policy_name(policy.details), args.noise, image, out)}, "
-        f"estimator {args.estimator}, perception {args.perception}, on {backend.describe()}",
+        f"{header}, estimator {args.estimator}, perception {args.perception}, on "
+        f"{backend.describe()}",
         flush=True,
     )
-    jobs = episode_jobs(policy, scenarios, args, image)
     names = [sc.name for sc in scenarios]
     try:
         outcome = parallel.run_eval(jobs, args.seed, out, policy.details, backend, prov)

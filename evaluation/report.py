@@ -281,12 +281,13 @@ def policy_name(details: Any) -> str:
     return NAMED_POLICY_TEXT.get(str(details), f"policy {details}")
 
 
-def run_header(policy: Any, noise: str, image: bool, out: Path) -> str:
-    env = (
-        "image env (full depth render)"
-        if image
-        else "image-free env (ray-cast ROI: same noise model, same estimator)"
-    )
+def run_header(policy: Any, noise: str, image: bool, out: Path, depth_obs: str = "render") -> str:
+    if not image:
+        env = "image-free env (ray-cast ROI: same noise model, same estimator)"
+    elif depth_obs == "raycast":
+        env = "image env (depth image ray-cast, no render)"
+    else:
+        env = "image env (full depth render)"
     return f"inspect-env eval: policy {policy}, {env}, noise {noise}, output {out}"
 
 

@@ -132,17 +132,19 @@ def test_a_trained_zip_loads_with_its_interface_and_acts_as_in_training(tiny):
     env.close()
 
 
-def test_eval_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_path):
+def test_eval_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_path, capsys):
     out = tmp_path / "ev"
     argv = ["--policy", str(tiny), "--scenario", "randomised", "--episodes", "1",
             "--duration", "0.3", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
     assert harness.main(argv) == 0
+    assert "image env (depth image ray-cast, no render)" in capsys.readouterr().out
     res = json.loads((out / "randomised" / "results.json").read_text())
     assert res["env"]["image"] and res["policy"]["interface"] == "pixels"
     assert res["env"]["options"]["depth_obs_source"] == "raycast"
     assert res["summary"]["n_episodes"] == 1
     rendered = tmp_path / "ev_render"
     assert harness.main([*argv[:-1], str(rendered), "--depth-obs", "render"]) == 0
+    assert "image env (full depth render)" in capsys.readouterr().out
     res = json.loads((rendered / "randomised" / "results.json").read_text())
     assert res["env"]["options"]["depth_obs_source"] == "render"
 
