@@ -24,6 +24,7 @@ from inspect_env.training.policy_io import (
     direct_action,
     observation_space,
     pixels_observation,
+    relative_depth,
 )
 
 torch.set_num_threads(1)
@@ -68,6 +69,26 @@ def test_the_observation_ignores_every_perception_field():
     np.testing.assert_array_equal(y["prev_action"], x["prev_action"])
 
 
+def test_the_relative_image_is_the_gradient_about_the_centre_without_holes():
+    cols = np.arange(106)
+    code = np.broadcast_to(100 + cols // 2, (60, 106)).astype(np.uint8)[:, :, None].copy()
+    code[5, 7], code[6, 90] = 0, 255  # no data, beyond the range
+    rel = relative_depth(code, 2.0)[:, :, 0].astype(int)
+    ref = int(np.median(code[24:36, 47:59]))  # the central 12 x 12
+    assert rel[30, 53] == 128 + 2 * (code[30, 53, 0] - ref)
+    np.testing.assert_array_equal(
+        rel[20, 40:60], np.clip(128 + 2 * (code[20, 40:60, 0] - ref), 1, 255)
+    )
+    assert rel[5, 7] == rel[6, 90] == 128  # holes and far pixels at the centre's level
+    assert rel.min() >= 1 and rel.max() <= 255
+    holes = np.zeros_like(code)  # nothing valid: flat
+    assert np.all(relative_depth(holes, 2.0) == 128)
+    obs = {"depth": code, "prev_action": np.zeros(6, np.float32)}
+    np.testing.assert_array_equal(pixels_observation(obs, PIXELS)["depth"], code)  # gain 0: as is
+    relative = PolicyIOConfig(mode="pixels", depth_gain=2.0)
+    np.testing.assert_array_equal(pixels_observation(obs, relative)["depth"][:, :, 0], rel)
+
+
 def test_the_previous_action_is_the_executed_tilt_read_back():
     env = PolicyIO(_image_env(), mode="pixels")
     env.reset(seed=4)
@@ -96,6 +117,10 @@ def test_bad_set_ups_are_refused():
         PolicyIO(gym.make("InspectSurfaceLite-v1", perception_model="surrogate"), mode="pixels")
     with pytest.raises(ConfigError, match="tilt only"):
         PolicyIOConfig(mode="pixels", dofs="twist")
+    with pytest.raises(ConfigError, match="for mode 'pixels' only"):
+        PolicyIOConfig(mode="direct", depth_gain=2.0)
+    with pytest.raises(ConfigError, match="depth_gain must be a finite number >= 0"):
+        PolicyIOConfig(mode="pixels", depth_gain=-1.0)
     with pytest.raises(ConfigError, match="needs the depth image"):
         pixels_observation({"prev_action": np.zeros(6, np.float32)}, PIXELS)
 
@@ -116,6 +141,7 @@ def test_a_trained_zip_loads_with_its_interface_and_acts_as_in_training(tiny):
     cfg = json.loads(tiny.with_suffix(".json").read_text())
     assert cfg["env_id"] == "InspectSurface-v1" and cfg["policy_io"]["mode"] == "pixels"
     assert cfg["env"]["include_depth"] and cfg["env"]["depth_obs_source"] == "raycast"
+    assert cfg["policy_io"]["depth_gain"] == 2.0  # the shipped file's relative image
     loaded = load_model(tiny)
     assert loaded.needs_image and loaded.io.mode == "pixels"
     assert dict(loaded.env_options()) == RAYCAST

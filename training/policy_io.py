@@ -53,9 +53,17 @@ per unit, 2.5 and 3 times the task's limits).
 Mode ``pixels`` (issue 26): the direct action map, but the observation is a Dict of the depth
 image alone and the policy's previous action, nothing from the perception pipeline::
 
-    "depth":       (h, w, 1) uint8, the env's depth image as it is (``observation.encode_depth``)
+    "depth":       (h, w, 1) uint8, the env's depth image (``observation.encode_depth``, 2.4 mm a
+                   level): as it is (``depth_gain`` 0) or relative to its centre (below)
     "prev_action": (2,) float32, the executed tilt of the previous step over w_max, in [-1, 1]
                    (read back from the env's ``prev_action``, so it needs no state)
+
+Relative (``depth_gain`` g > 0): ``128 + g (code - ref)``, clipped to 1-255, with ``ref`` the
+median code of the valid pixels in the image's central 12 x 12 (of all valid pixels if none
+there; valid: neither 0, no data, nor 255, beyond the encoded range), and every invalid pixel
+set to 128 (the centre's level). The tilt is in the image's gradient; in the raw code it rides
+on the standoff's level (about 128) and on holes (0) and far pixels (255) that are each
+hundreds of times one pixel's step of the gradient at a few degrees.
 
 It needs the image env (``InspectSurface-v1``); SB3's ``MultiInputPolicy`` puts its NatureCNN on
 the image (scaled by 1/255) and concatenates the previous action.
@@ -122,6 +130,9 @@ class PolicyIOConfig:
         action_penalty: training only, 0 (off) by default: the reward loses ``action_penalty *
             |a_t|^2`` (clipped), a pull towards the zero residual where the critic has nothing
             to say (a stray constant residual holds the camera off the normal).
+        depth_gain: mode ``pixels``: 0 (default) observes the env's depth image as it is; a
+            gain > 0 the image relative to its centre, ``128 + depth_gain * (code - ref)``
+            (module docstring).
     """
 
     mode: str = "direct"
@@ -135,6 +146,7 @@ class PolicyIOConfig:
     residual: Mapping[str, Any] = field(default_factory=dict)
     smooth_penalty: float = 0.0
     action_penalty: float = 0.0
+    depth_gain: float = 0.0
 
     def __post_init__(self) -> None:
         require(self.mode in MODES, f"mode must be one of {MODES}, got {self.mode!r}")
@@ -149,7 +161,7 @@ class PolicyIOConfig:
                 isinstance(value, int | float) and math.isfinite(value) and value > 0,
                 f"PolicyIOConfig.{name} must be a finite number > 0, got {value!r}",
             )
-        for name in ("smooth_penalty", "action_penalty"):
+        for name in ("smooth_penalty", "action_penalty", "depth_gain"):
             value = getattr(self, name)
             require(
                 isinstance(value, int | float) and math.isfinite(value) and value >= 0,
@@ -158,6 +170,10 @@ class PolicyIOConfig:
         require(
             self.mode == "residual" or not self.residual,
             "residual options are for mode 'residual' only",
+        )
+        require(
+            self.mode == "pixels" or self.depth_gain == 0,
+            "depth_gain is for mode 'pixels' only",
         )
         require(
             self.mode != "pixels" or self.dofs == "tilt",
@@ -224,6 +240,24 @@ def pixels_space(
     )
 
 
+CENTRE_PX = 12  # side of the central patch whose median is the relative image's reference
+
+
+def relative_depth(code: NDArray[np.uint8], gain: float) -> NDArray[np.uint8]:
+    """The depth image ``code`` (h, w, 1) relative to its centre (module docstring)."""
+    c = np.asarray(code, dtype=np.float64)
+    valid = (c > 0) & (c < 255)
+    h, w = c.shape[:2]
+    r0, c0 = (h - CENTRE_PX) // 2, (w - CENTRE_PX) // 2
+    centre = c[r0 : r0 + CENTRE_PX, c0 : c0 + CENTRE_PX][
+        valid[r0 : r0 + CENTRE_PX, c0 : c0 + CENTRE_PX]
+    ]
+    pool = centre if centre.size else c[valid]
+    ref = float(np.median(pool)) if pool.size else 128.0
+    out = np.where(valid, 128.0 + gain * (c - ref), 128.0)
+    return np.clip(np.rint(out), 1, 255).astype(np.uint8)
+
+
 def observation_space(cfg: PolicyIOConfig) -> gym.spaces.Box | gym.spaces.Dict:
     """The policy's observation space: the scaled vector, or mode pixels' Dict."""
     if cfg.mode == "pixels":
@@ -242,8 +276,9 @@ def pixels_observation(obs: Mapping[str, NDArray], cfg: PolicyIOConfig) -> dict[
         )
     tilt = _twist_scaled(obs[PREV_KEY], cfg)[3:5]
     tilt[~np.isfinite(tilt)] = 0.0
+    depth = np.asarray(obs[DEPTH_KEY], dtype=np.uint8)
     return {
-        DEPTH_KEY: np.asarray(obs[DEPTH_KEY], dtype=np.uint8),
+        DEPTH_KEY: depth if cfg.depth_gain == 0 else relative_depth(depth, cfg.depth_gain),
         PREV_KEY: np.clip(tilt, -1.0, 1.0).astype(np.float32),
     }
 

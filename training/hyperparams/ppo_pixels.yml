@@ -15,6 +15,7 @@ InspectSurface-v1:
   env_wrapper:
     - inspect_env.training.policy_io.PolicyIO:
         mode: pixels
+        depth_gain: 2.0          # the image relative to its centre, 1.2 mm a level
   normalize: "dict(norm_obs=False, norm_reward=True)"
   n_steps: 128
   batch_size: 256
