@@ -107,7 +107,7 @@ class LoadedModel:
         return tuple(sorted((k, env[k]) for k in PIXELS_ENV_KEYS if k in env))
 
     def describe(self) -> dict[str, Any]:
-        r = self.residual
+        r, env = self.residual, self.env_options()
         return {
             "path": str(self.path),
             "algorithm": self.algorithm,
@@ -115,7 +115,7 @@ class LoadedModel:
             "residual_scale": None if r is None else r.scale,
             "interface": None if self.io is None else self.io.mode,
             "trained_on": self.env_id,
-            **({"env": dict(self.env_options())} if self.env_options() else {}),
+            **({"env": dict(env)} if env else {}),
         }
 
 

@@ -267,8 +267,9 @@ def observation_space(cfg: PolicyIOConfig) -> gym.spaces.Box | gym.spaces.Dict:
 
 
 def pixels_observation(obs: Mapping[str, NDArray], cfg: PolicyIOConfig) -> dict[str, NDArray]:
-    """Mode pixels' observation from an env observation: the depth image as it is and the
-    previous executed tilt over w_max (``prev_action``'s w_x, w_y), clipped to [-1, 1]."""
+    """Mode pixels' observation from an env observation: the depth image (as it is, or
+    relative to its centre with ``depth_gain`` > 0: :func:`relative_depth`) and the previous
+    executed tilt over w_max (``prev_action``'s w_x, w_y), clipped to [-1, 1]."""
     if DEPTH_KEY not in obs:
         raise ConfigError(
             "a pixels policy needs the depth image: use the image env (InspectSurface-v1, "
