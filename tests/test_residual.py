@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 
 from inspect_env.controllers.policy import AdmittancePolicy
 from inspect_env.core.constants import ACTION_LINEAR_SCALE_MPS
-from inspect_env.core.errors import InspectEnvError, ModelError
+from inspect_env.core.errors import ConfigError, InspectEnvError, ModelError
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.training import train
 from inspect_env.training.policies import ModelPolicy, load_model, resolve_policy, run_config_path
@@ -192,6 +192,36 @@ def test_residual_fades_out_near_alignment_and_without_perception() -> None:
     assert residual_gate(obs, ResidualConfig()) == 1.0
     base = np.array([0.1, 0, 0, 0.05, 0, 0], np.float32)
     np.testing.assert_array_equal(compose_action(base, np.ones(6), cfg, 0.0), base)
+
+
+def _gate_at(error_deg: float, cfg: ResidualConfig) -> float:
+    obs = {
+        "perception_valid": np.array([1.0]),
+        "error_cam": np.array([0, np.radians(error_deg), 0]),
+    }
+    return residual_gate(obs, cfg)
+
+
+def test_inside_the_hold_zone_the_residual_is_off_and_the_law_alone_acts() -> None:
+    cfg = ResidualConfig(fade_deg=2.0, hold_deg=0.5)
+    assert [_gate_at(e, cfg) for e in (0.0, 0.3, 0.5)] == [0.0, 0.0, 0.0]
+    assert _gate_at(1.25, cfg) == pytest.approx(0.5)  # linear from 0.5 deg (0) to 2 deg (1)
+    assert [_gate_at(e, cfg) for e in (2.0, 10.0)] == [1.0, 1.0]
+    step = ResidualConfig(hold_deg=0.5)  # no fade: a step at the hold zone's edge
+    assert [_gate_at(e, step) for e in (0.4, 0.6)] == [0.0, 1.0]
+    # Without a hold zone the linear fade is as before (the shipped policies' gate).
+    assert _gate_at(1.5, ResidualConfig(fade_deg=3.0)) == pytest.approx(0.5)
+    base = np.array([0.1, 0, 0, 0.05, 0, 0], np.float32)
+    gate = _gate_at(0.3, cfg)
+    np.testing.assert_array_equal(compose_action(base, np.ones(6), cfg, gate), base)
+    # An old run config (no hold_deg) loads with the zone off.
+    assert ResidualConfig.from_dict({"fade_deg": 2.0}).hold_deg == 0.0
+
+
+@pytest.mark.parametrize("fade, hold", [(2.0, 2.0), (2.0, 3.0), (0.0, -0.1), (0.0, 90.0)])
+def test_a_hold_zone_not_under_the_fade_is_refused(fade, hold) -> None:
+    with pytest.raises(ConfigError, match="hold_deg"):
+        ResidualConfig(fade_deg=fade, hold_deg=hold)
 
 
 def test_a_saved_policy_is_one_file(tiny_model, env_obs, tmp_path) -> None:

@@ -20,6 +20,15 @@ residual bias ``delta_w`` [rad/s] leaves a steady error ``b delta_w / k1`` (0.26
 0.0024 rad/s at the nominal gains), however small the policy's fitting error. ``fade_deg = 0``
 turns it off (``g = 1``).
 
+Hold zone (``hold_deg`` > 0, off by default): ``g = 0`` while ``|e| <= hold_deg``, rising
+linearly to 1 at ``fade_deg`` (``g = clip((|e| - hold_deg) / (fade_deg - hold_deg), 0, 1)``;
+with ``fade_deg = 0`` a step, 1 above ``hold_deg``). The linear fade alone leaves the residual's
+gain near alignment ``scale * r / fade_deg``, several times the law's own (a residual of 0.3 of
+the action range against the law's 0.48 rad/s per rad), so a learnt residual that does not
+vanish at ``e = 0`` sets the final pose; inside the hold zone the law alone acts, and the final
+error is the law's (issue 23: a duck episode held 0.9 deg by a residual ended at 0.34 deg with
+the law).
+
 Observation: the env's Dict restricted to ``ResidualConfig.keys`` plus ``base_action`` (6,) in
 [-1, 1], the base controller's action for that observation. The base controller is reset with
 the env. ``info`` gains ``base_action``, ``residual`` and ``executed_action``.
@@ -65,6 +74,8 @@ class ResidualConfig:
         w_max_radps: tilt-rate limit [rad/s] on the executed (w_x, w_y); default v_max / 0.3 m.
         keys: env observation keys the residual policy sees (``base_action`` is added).
         fade_deg: perceived error [deg] below which the residual fades out linearly; 0 = off.
+        hold_deg: perceived error [deg] at and below which the residual is off (the base law
+            alone holds the alignment); the fade then runs from ``fade_deg`` down to it; 0 = off.
         base: the base controller, one of ``BASES`` (the named policies of ``inspect-env
             eval``): the admittance law (default), or the curvature feed-forward for scanning
             without or with its tracking gain (``controllers/curvature.py``).
@@ -77,6 +88,7 @@ class ResidualConfig:
     keys: tuple[str, ...] = DEFAULT_KEYS
     fade_deg: float = 0.0
     base: str = "admittance"
+    hold_deg: float = 0.0
 
     def __post_init__(self) -> None:
         require(
@@ -85,6 +97,13 @@ class ResidualConfig:
         require(
             isinstance(self.fade_deg, int | float) and 0 <= self.fade_deg < 90,
             f"ResidualConfig.fade_deg must be in [0, 90) deg, got {self.fade_deg!r}",
+        )
+        require(
+            isinstance(self.hold_deg, int | float)
+            and 0 <= self.hold_deg < 90
+            and (self.fade_deg == 0 or self.hold_deg < self.fade_deg),
+            f"ResidualConfig.hold_deg must be in [0, 90) deg and under fade_deg "
+            f"({self.fade_deg!r}) when there is a fade, got {self.hold_deg!r}",
         )
         for name in ("scale", "bound", "v_max_mps", "w_max_radps"):
             value = getattr(self, name)
@@ -138,12 +157,16 @@ def limit_action(action: ArrayLike, cfg: ResidualConfig) -> NDArray[np.float32]:
 
 def residual_gate(obs: Mapping[str, NDArray], cfg: ResidualConfig) -> float:
     """The fade ``g`` in [0, 1] of an env observation (module docstring)."""
-    if cfg.fade_deg <= 0:
+    if cfg.fade_deg <= 0 and cfg.hold_deg <= 0:
         return 1.0
     if float(np.asarray(obs["perception_valid"]).reshape(-1)[0]) <= 0.5:
         return 0.0
     error_deg = math.degrees(float(np.linalg.norm(np.asarray(obs["error_cam"], dtype=float))))
-    return min(1.0, error_deg / cfg.fade_deg)
+    if cfg.hold_deg <= 0:
+        return min(1.0, error_deg / cfg.fade_deg)
+    if cfg.fade_deg <= 0:
+        return 1.0 if error_deg > cfg.hold_deg else 0.0
+    return min(1.0, max(0.0, (error_deg - cfg.hold_deg) / (cfg.fade_deg - cfg.hold_deg)))
 
 
 def compose_action(
