@@ -561,6 +561,15 @@ def main(argv: list[str] | None = None) -> int:
         from inspect_env.training.train_zoo import main as zoo_main
 
         return zoo_main(argv)
+    from inspect_env.training.optimize import FLAGS
+
+    if search := set(FLAGS) & {a.split("=")[0] for a in argv}:
+        print(
+            f"inspect-env train: error: {', '.join(sorted(search))}: the hyperparameter search "
+            "runs on the rl-zoo3 file path (a .yml --config), not on the first-round residual",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
     try:
         args = parse_args(argv)
     except SystemExit as exc:

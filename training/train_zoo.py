@@ -58,7 +58,7 @@ from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
 from inspect_env.envs.cli_options import add_env_option, add_env_options
 from inspect_env.envs.registration import ENV_ID, LITE_ENV_ID
-from inspect_env.training import zoo
+from inspect_env.training import optimize, zoo
 from inspect_env.training.policy_io import PolicyIO, PolicyIOConfig
 
 EXIT_FAILED, EXIT_BAD_INPUT = 1, 2
@@ -211,6 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
         "each seed's files come back and are written under --out here, as a local run writes "
         "them; needs pip install 'inspect-env[ray]'",
     )
+    optimize.add_options(p)
     add("--out", type=Path, default=Path("runs/zoo"), help="output folder")
     add("--name", default="policy", help="file name of the saved models, without .zip")
     add(
@@ -283,8 +284,9 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
     if args.max_wall_s is not None and not (math.isfinite(args.max_wall_s) and args.max_wall_s > 0):
         raise ConfigError(f"--max-wall-s must be a number of seconds > 0, got {args.max_wall_s}")
     args.timesteps_asked = int(hp["n_timesteps"])
+    optimize.check(args)
     hp["n_timesteps"], note = plan_timesteps(args.algo, hp, args.timesteps_asked)
-    if note:
+    if note and not args.optimize:  # a search plans each trial's own n_steps
         print(
             f"inspect-env train: {hp['n_timesteps']} env steps for {args.timesteps_asked} "
             f"asked ({note})"
@@ -535,18 +537,22 @@ def main(argv: list[str] | None = None) -> int:
         args, hp = parse_args(argv)
         raw_hp = {**zoo.read_yaml(args.config)[args.env], **zoo.overrides(args.hyperparams)}
         raw_hp.update(n_timesteps=args.timesteps_asked, n_envs=hp.get("n_envs", 1))  # as run
+        base = dict(raw_hp)  # a search's trials: this entry with their sampled values merged
         raw_hp.update({k: hp[k] for k in ("n_steps", "batch_size") if k in hp})  # as planned
+        study = optimize.open_study(args, base) if args.optimize else None
     except SystemExit as exc:
         return int(exc.code or 0)
     except (InspectEnvError, TypeError, ValueError) as exc:
         print(f"inspect-env train: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    address = None
     if args.ray is not None:
         from inspect_env.core import ray_backend
         from inspect_env.training.train import _cpus
 
         try:  # before anything is trained or written
-            address = ray_backend.connect(args.ray, num_cpus=min(len(args.seed), _cpus()))
+            tasks = args.n_trials if args.optimize else len(args.seed)
+            address = ray_backend.connect(args.ray, num_cpus=min(tasks, _cpus()))
         except InspectEnvError as exc:
             print(f"inspect-env train: error: {exc}", file=sys.stderr)
             return EXIT_BAD_INPUT
@@ -557,6 +563,12 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.torch_threads)
     runs = []
     baseline = baseline_eval(args, hp)
+    if study is not None:
+        try:
+            return optimize.run(args, hp, argv, base, baseline, study, address)
+        finally:
+            if address == "local":
+                ray_backend.disconnect()
     if args.ray is not None:
         try:
             runs, failures = train_on_ray(args, hp, raw_hp, argv, baseline, address)

@@ -108,6 +108,11 @@ def connect(address: str | None, num_cpus: int | None = None) -> str:
     return address
 
 
+def cluster_cpus() -> int:
+    """The CPUs of the cluster this process is connected to (``connect`` first)."""
+    return int(_import_ray().cluster_resources().get("CPU", 1))
+
+
 def disconnect() -> None:
     try:
         import ray
@@ -124,9 +129,13 @@ def run_tasks(
     on_failure: Callable[[Any, Any], None],
     *,
     attempts: int = 3,
+    more: Callable[[], list[tuple[Any, Any]]] | None = None,
 ) -> None:
     """``fn(arg)`` for every ``(key, arg)`` as a Ray task (``connect`` first); results and
-    failures reported by key as they finish, like :func:`.pool.run_tasks`."""
+    failures reported by key as they finish, like :func:`.pool.run_tasks`. ``more``, if given,
+    is called after each task has been reported and returns further ``(key, arg)`` to run (an
+    empty list when there are none for now): work whose arguments depend on earlier results,
+    e.g. the next trial of a hyperparameter search."""
     ray = _import_ray()
     from inspect_env.core.tasks import TaskFailure
 
@@ -145,6 +154,8 @@ def run_tasks(
                     on_failure(key, TaskFailure(attempts, f"{type(cause).__name__}: {lines[-1]}"))
                 else:
                     on_result(key, value)
+                if more is not None:
+                    pending.update({remote.remote(arg): key for key, arg in more()})
     except BaseException:
         for ref in pending:
             ray.cancel(ref, force=True)
