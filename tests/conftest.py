@@ -31,6 +31,7 @@ REALTIME_MODULES = frozenset(
         "test_recording",
         "test_replay",
         "test_soak",
+        "test_train_optimize_ray",
         "test_train_ray",
         "test_teleop_window",
         "test_twin_protocol",

@@ -180,7 +180,8 @@ def open_storage(spec: str | None, out: Path) -> tuple[Any, str]:
 def settings(args: argparse.Namespace, base: dict[str, Any]) -> dict[str, Any]:
     """What makes trials comparable: kept in the study, checked when it is continued."""
     s = {k: getattr(args, k) for k in SEARCH_KEYS}
-    s.update(config=args.config.name, seed=args.seed[0], base=base)
+    s.update(config=args.config.name, seed=args.seed[0])
+    s.update({f"hyperparams.{k}": v for k, v in base.items() if k != "n_timesteps"})
     return json.loads(json.dumps(s, default=str))
 
 
