@@ -124,7 +124,7 @@ def test_extras_split_the_dependencies():
     assert not names & {"torch", "stable-baselines3", "tensorboard", "rl_zoo3", "imageio"}
     extras = project["optional-dependencies"]
     rl = {d.split(">")[0].lower() for d in extras["rl"]}
-    assert rl == {"stable-baselines3", "torch", "tensorboard", "rl_zoo3"}
+    assert rl == {"stable-baselines3", "torch", "tensorboard", "rl_zoo3", "optuna"}
     assert [d.split(">")[0] for d in extras["bench"]] == ["imageio"]
 
 

@@ -7,7 +7,7 @@ teleop and the twin, without torch. The rest is in extras (``pyproject.toml``):
 extra    what needs it                               brings (import names checked here)
 ======== =========================================== ==========================================
 rl       ``inspect-env train``, ``eval --policy       stable-baselines3, torch, tensorboard,
-         FILE.zip``, ``python -m rl_zoo3.train``      rl-zoo3
+         FILE.zip``, ``python -m rl_zoo3.train``      rl-zoo3, Optuna (``train --optimize``)
 bench    ``inspect-env bench env`` (Pusher anchor)   imageio
 ray      ``--ray`` of eval and sweep                 ray
 video    ``gymnasium.wrappers.RecordVideo``          moviepy
