@@ -95,7 +95,9 @@ def add_options(p: argparse.ArgumentParser) -> None:
         help=f"the study's storage: a journal file (default: DIR/{JOURNAL}), or an RDB URL "
         "(sqlite:///FILE, postgresql://..., mysql://...) shared by several searches",
     )
-    add("--sampler", choices=SAMPLERS, default="tpe", help="Optuna sampler (TPE as rl-zoo3)")
+    add(
+        "--sampler", choices=SAMPLERS, default=None, help="Optuna sampler; default: tpe (rl-zoo3's)"
+    )
     add(
         "--sampler-seed",
         type=int,
@@ -107,7 +109,8 @@ def add_options(p: argparse.ArgumentParser) -> None:
 def check(args: argparse.Namespace) -> None:
     """The search's flags, before anything runs (``ConfigError``, one line)."""
     flags = {"--n-trials": args.n_trials, "--study-name": args.study_name,
-             "--storage": args.storage, "--sampler-seed": args.sampler_seed}  # fmt: skip
+             "--storage": args.storage, "--sampler": args.sampler,
+             "--sampler-seed": args.sampler_seed}  # fmt: skip
     given = [f for f, v in flags.items() if v is not None]
     if not args.optimize:
         if given:
@@ -116,6 +119,8 @@ def check(args: argparse.Namespace) -> None:
     import_optuna()
     if args.n_trials is None:
         args.n_trials = 10
+    if args.sampler is None:
+        args.sampler = "tpe"
     if args.n_trials < 1:
         raise ConfigError(f"--n-trials must be >= 1, got {args.n_trials}")
     if len(args.seed) != 1:

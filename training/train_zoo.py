@@ -38,6 +38,10 @@ into a temporary folder of its node and returns the seed folder's files, which t
 writes to ``DIR/seed<S>/``; the curves are then drawn here. A seed's files are the files a local
 run writes, and with the same seed the same model (same parameters on CPU; the json differs in
 its wall time and in the command, which names ``--ray``).
+
+``--optimize --n-trials N`` searches the file's hyperparameters with Optuna and rl-zoo3's sampler
+instead, each trial a run of :func:`train_one` from its own file (``DIR/trial_<N>/``), locally
+or as Ray tasks: :mod:`inspect_env.training.optimize`.
 """
 
 from __future__ import annotations
@@ -206,7 +210,8 @@ def build_parser() -> argparse.ArgumentParser:
         const="",
         default=None,
         metavar="ADDRESS",
-        help="train each --seed as a Ray task on the cluster at ADDRESS (auto, HOST:PORT, "
+        help="train each --seed (or each trial of --optimize) as a Ray task on the cluster at "
+        "ADDRESS (auto, HOST:PORT, "
         "ray://HOST:PORT, or local for a private instance; no value: $RAY_ADDRESS or auto); "
         "each seed's files come back and are written under --out here, as a local run writes "
         "them; needs pip install 'inspect-env[ray]'",
