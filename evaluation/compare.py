@@ -212,10 +212,16 @@ def scenario_section(name: str, runs: dict[str, dict[str, dict]]) -> list[str]:
     return lines
 
 
+def _image(env: dict) -> str:
+    if not env["image"]:
+        return "image-free"
+    return "image (depth image ray-cast)" if R.ray_cast_image(env) else "image"
+
+
 def _setting(r: dict) -> str:
     e, m = r["env"], r["env"]["error_model"]
     return (
-        f"noise {m['depth_noise']}, {'image' if e['image'] else 'image-free'}, "
+        f"noise {m['depth_noise']}, {_image(e)}, "
         f"estimator {m['estimator']}, perception {m['perception_model']}"
         f", {R.fmt(R.num(r.get('duration_s')), '.1f')} s episodes"
     )

@@ -2,23 +2,27 @@
 
 ``inspect-env dataset --policy P --scenario S --episodes N --id NAMESPACE/NAME-v0`` runs ``P``
 on the scenario's seeds, through the same per-episode function as ``inspect-env eval``
-(:func:`inspect_env.envs.rollout.rollout`), and writes every step: the env's observation
-(the ``Dict`` of :mod:`inspect_env.envs.observation`, ``T + 1`` entries per episode, the reset
+(:func:`inspect_env.envs.rollout.rollout`), and writes every step: the env's observation (the
+``Dict`` of :mod:`inspect_env.envs.observation`, ``T + 1`` entries per episode, the reset
 observation first), the env action (the 6-D camera twist in ``[-1, 1]``), the reward, the
 termination and truncation flags, and per-step infos (``INFO_KEYS``: the true error, the sim
-clock, the camera speed, whether perception was valid). The dataset's env spec is the
-registered id with the scenario's options, so ``minari.load_dataset(ID).recover_environment()``
-builds the env the data came from. Minari stores under ``MINARI_DATASETS_PATH`` (default
+clock, the camera speed, whether perception was valid). The env is the image-free one, or for a
+policy that reads the depth image the image env with the options it records (a pixels policy's
+``depth_obs_source``), as ``inspect-env eval`` builds it (``ResolvedPolicy.episode_env``); its
+observations then hold the ``depth`` image. The dataset's env spec is the registered id with the
+scenario's options and those, so ``minari.load_dataset(ID).recover_environment()`` builds the
+env the data came from. Minari stores under ``MINARI_DATASETS_PATH`` (default
 ``~/.minari/datasets``; ``--dir`` sets it for one command).
 
-Episodes are cut where the harness cuts them (the scenario's duration); the last step of an
-episode that was not terminated is marked truncated, as a ``TimeLimit`` would.
+Episodes are cut where the harness cuts them (the scenario's duration, or ``--duration``); the
+last step of an episode that was not terminated is marked truncated, as a ``TimeLimit`` would.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import sys
 import warnings
@@ -34,7 +38,7 @@ from gymnasium.envs.registration import EnvSpec
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.core.extras import require
-from inspect_env.envs.registration import LITE_ENV_ID
+from inspect_env.envs.registration import env_id
 from inspect_env.scene.scenarios import SCENARIOS, Scenario, get_scenario
 
 INFO_KEYS = ("error_deg", "t_s", "camera_speed_mps", "perception_valid")
@@ -103,14 +107,18 @@ def scenario_spec(
     noise: str = "d405",
     perception_model: str = "pipeline",
     episode_s: float | None = None,
+    image: bool = False,
+    env: tuple[tuple[str, Any], ...] = (),
 ) -> EnvSpec:
-    """The image-free id's spec with the scenario's options, cut at ``episode_s`` (the
-    scenario's duration by default) by ``make_timed`` alone: the spec a dataset carries, so
+    """The image-free id's spec (the image env's with ``image``) with the scenario's options
+    and ``env`` (``EnvConfig`` fields) over them, cut at ``episode_s`` (the scenario's duration
+    by default) by ``make_timed`` alone: the spec a dataset carries, so
     ``recover_environment()`` builds the env the data came from."""
     import inspect_env  # noqa: F401  (registers the ids)
 
-    kwargs = _plain(sc.env_kwargs(noise, include_depth=False))
-    base = gym.spec(LITE_ENV_ID)
+    kwargs = _plain(sc.env_kwargs(noise, include_depth=image))
+    base = gym.spec(env_id(image))
+    kwargs.update(_plain(dict(env)))
     kwargs.update(episode_s=episode_s or sc.duration_s, perception_model=perception_model)
     return dataclasses.replace(base, kwargs={**base.kwargs, **kwargs}, max_episode_steps=None)
 
@@ -121,18 +129,23 @@ def collect(
     seeds: Sequence[int],
     noise: str = "d405",
     perception_model: str = "pipeline",
+    duration_s: float | None = None,
+    image: bool = False,
+    env_options: tuple[tuple[str, Any], ...] = (),
 ) -> tuple[list[Any], EnvSpec]:
     """Run a policy (``make_policy(controller, ctrl_dt_s)``, as ``resolve_policy`` gives it)
-    on ``seeds``: the episodes as Minari ``EpisodeBuffer`` s, and the spec of their env."""
+    on ``seeds`` for ``duration_s`` (the scenario's by default) on the env of ``image`` and
+    ``env_options`` (``ResolvedPolicy.episode_env``): the episodes as Minari
+    ``EpisodeBuffer`` s, and the spec of their env."""
     from inspect_env.controllers.admittance import scenario_controller
     from inspect_env.envs.rollout import rollout
 
-    spec = scenario_spec(sc, noise, perception_model)
+    spec = scenario_spec(sc, noise, perception_model, duration_s, image, env_options)
     made = gym.make(spec)
     env = EpisodeRecorder(made)
     dt = made.unwrapped.cfg.ctrl_dt_s
     policy = make_policy(scenario_controller(sc), dt)
-    n_steps = sc.n_steps(dt)
+    n_steps = sc.n_steps(dt, duration_s)
     for seed in seeds:
         rollout(env, policy, int(seed), n_steps)
     return episode_buffers(env), spec
@@ -184,6 +197,9 @@ def write_dataset(
                 "pass --overwrite or a new id"
             )
         minari.delete_dataset(dataset_id)
+    # the depth image stored as it is: Minari JPEG-encodes a uint8 image by default (lossy,
+    # and it cannot encode the image's one channel)
+    lossless = {"jpeg_encoding": False} if spec.kwargs.get("include_depth") else {}
     with warnings.catch_warnings():
         for what in ("author_email", "code_permalink"):  # none to give; not a defect
             warnings.filterwarnings("ignore", message=f"`{what}` is set to None")
@@ -195,6 +211,7 @@ def write_dataset(
             algorithm_name=algorithm,
             author="inspect-env",
             description=description,
+            **lossless,
         )
 
 
@@ -231,6 +248,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="randomised", choices=list(SCENARIOS))
     p.add_argument("--episodes", type=int, default=20, help="episodes (default 20)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    p.add_argument(
+        "--duration", type=float, default=None, metavar="S",
+        help="episode length [s] (default: the scenario's)",
+    )  # fmt: skip
     add_env_options(p, "noise", "perception_model")
     p.add_argument("--dir", type=Path, help="datasets folder (sets MINARI_DATASETS_PATH)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset id")
@@ -243,18 +264,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         require_minari()
         if args.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
         if args.dir is not None:
             os.environ["MINARI_DATASETS_PATH"] = str(args.dir.resolve())
         from inspect_env.training.policies import resolve_policy
 
         resolved = resolve_policy(args.policy)
-        if resolved.needs_image:
-            raise ConfigError(
-                f"policy {args.policy!r} reads the depth image; datasets are image-free"
-            )
+        image, env = resolved.episode_env(perception=args.perception)
         sc = get_scenario(args.scenario)
         seeds = range(args.seed, args.seed + args.episodes)
-        buffers, spec = collect(resolved.make, sc, seeds, args.noise, args.perception)
+        buffers, spec = collect(resolved.make, sc, seeds, args.noise, args.perception,
+                                args.duration, image, env)  # fmt: skip
         ds = write_dataset(
             args.id,
             buffers,

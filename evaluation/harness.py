@@ -336,9 +336,7 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
     labels = _labels(specs)
     policies = {label: resolve_policy(spec) for label, spec in zip(labels, specs, strict=True)}
     for policy in policies.values():
-        if args.perception == "surrogate" and (args.image or policy.needs_image):
-            why = "drop --image" if args.image else f"policy {policy.spec} needs the depth image"
-            raise InspectEnvError(f"--perception surrogate makes no depth image: {why}")
+        policy.episode_env(args.image, args.depth_obs, args.perception)  # refuses what it cannot
     out = args.out or Path("results") / time.strftime("%Y%m%d-%H%M%S")
     R.claim_out_dir(out, args.overwrite)
     return scenarios, policies, R.prepare_out_dir(out)
@@ -360,14 +358,13 @@ def episode_jobs(
     policy: Any, scenarios: list[Scenario], args: argparse.Namespace, image: bool
 ) -> list[tuple[Any, int]]:
     """``(EpisodeJob, episodes)`` per scenario for ``policy``: the run options and the env
-    overrides of the flags (``--raycast``, ``--calibration``, ``--depth-obs``, the part flags)
-    over the env options the policy records (a pixels policy's depth observation)."""
+    overrides of the flags (``--raycast``, ``--calibration``, the part flags) over the env
+    options the policy records with ``--depth-obs`` over them (a pixels policy's depth
+    observation: ``ResolvedPolicy.episode_env``, as every command builds it)."""
     from inspect_env.evaluation import parallel
 
-    own = dict(getattr(policy, "env", ()))
-    if image and getattr(args, "depth_obs", None) is not None:
-        own["depth_obs_source"] = args.depth_obs
-    flags = (*own.items(), *raycast_override(args), *calibration_override(args))
+    _, own = policy.episode_env(image, getattr(args, "depth_obs", None))
+    flags = (*own, *raycast_override(args), *calibration_override(args))
     return [
         (
             parallel.EpisodeJob(
@@ -402,7 +399,7 @@ def run_policy(
     says partial), then the interrupt propagates."""
     from inspect_env.evaluation import parallel
 
-    image = bool(args.image or policy.needs_image)
+    image, _ = policy.episode_env(args.image)
     jobs = episode_jobs(policy, scenarios, args, image)
     depth_obs = dict(jobs[0][0].env).get("depth_obs_source", "render") if jobs else "render"
     header = R.run_header(R.policy_name(policy.details), args.noise, image, out, depth_obs)

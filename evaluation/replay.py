@@ -422,9 +422,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     try:
+        resolved = resolve_policy(args.policy)
+        if problem := resolved.camera_problem():  # the recording's frames are a camera's
+            raise InspectEnvError(problem)
         rec = read_recording(args.recording)
         check_recording(rec)
-        resolved = resolve_policy(args.policy)
         policy = resolved.make(None, 1.0 / int(rec.meta.get("fps") or 30))
         result = replay(rec, policy, args.estimator, resolved.needs_image)
     except InspectEnvError as exc:

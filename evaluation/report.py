@@ -25,7 +25,7 @@ import csv
 import json
 import math
 import shutil
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import fields
 from importlib import resources
 from pathlib import Path
@@ -295,6 +295,12 @@ def policy_name(details: Any) -> str:
     return NAMED_POLICY_TEXT.get(str(details), f"policy {details}")
 
 
+def ray_cast_image(env: Mapping[str, Any]) -> bool:
+    """Whether a results.json's ``env`` is the image env with its depth image ray-cast
+    (``depth_obs_source`` raycast: a pixels policy's run config, or ``--depth-obs``)."""
+    return bool(env.get("image")) and env.get("options", {}).get("depth_obs_source") == "raycast"
+
+
 def run_header(policy: Any, noise: str, image: bool, out: Path, depth_obs: str = "render") -> str:
     if not image:
         env = "image-free env (ray-cast ROI: same noise model, same estimator)"
@@ -562,7 +568,9 @@ def build_report(
     tail = ["", "## Provenance", "", *summary_lines(provenance)] if provenance else []
     if first is None:
         return "\n".join([*lines, status, "", "No episode finished.", *tail]) + "\n"
-    env = "image env" if first["env"]["image"] else "image-free env (ray-cast ROI)"
+    env = "image-free env (ray-cast ROI)"
+    if first["env"]["image"]:
+        env = "image env" + (" (depth image ray-cast)" if ray_cast_image(first["env"]) else "")
     lines += [
         f"Policy: {first.get('policy_name') or policy_name(first['policy'])}; {env}; noise "
         f"preset {first['env']['error_model']['depth_noise']}.",

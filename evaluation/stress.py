@@ -13,8 +13,10 @@ error 0-2 deg (RMS of the per-episode rotation), depth noise scale 0.5-3x on the
 scenario, and the scanning operator's speed 0.01-0.09 m/s on ``scan``. Every other term keeps
 its scenario's per-episode randomisation, so a level changes one thing only. The policies:
 ``--policy`` as given, else the admittance law, the curvature controller
-(``admittance-curvature``) and every ``models/policies/*.zip`` that loads for the image-free env
-(one that does not is listed in the report with why).
+(``admittance-curvature``) and every ``models/policies/*.zip`` that loads (one that does not is
+listed in the report with why). The env is the image-free one, or for a policy that reads the
+depth image the image env with the options it records (a pixels policy's ``depth_obs_source``;
+``--depth-obs`` over it), as ``inspect-env eval`` builds it (``ResolvedPolicy.episode_env``).
 
 All the sweeps' episodes go through one queue on one backend (:func:`sweep.run_groups`, the
 runner of ``eval`` and ``sweep``), so ``--workers`` and ``--ray`` behave as there. Out (default
@@ -93,46 +95,55 @@ def shipped_policies() -> list[Path]:
     return sorted((Path(models.__file__).parent / "policies").glob("*.zip"))
 
 
-def default_policies() -> tuple[list[str], list[tuple[str, str]]]:
-    """The admittance law, the curvature controller and every shipped policy that loads for
-    the image-free env; and the shipped ones that do not, with why."""
+def default_policies(perception: str = "pipeline") -> tuple[list[str], list[tuple[str, str]]]:
+    """The admittance law, the curvature controller and every shipped policy that loads and
+    runs with ``perception``; and the shipped ones that do not, with why."""
     from inspect_env.training.policies import resolve_policy
 
     specs, skipped = ["admittance", "admittance-curvature"], []
     for path in shipped_policies():
         try:
-            policy = resolve_policy(path)
+            resolve_policy(path).episode_env(perception=perception)
         except InspectEnvError as exc:
             skipped.append((path.name, str(exc)))
             continue
-        if policy.needs_image:
-            skipped.append((path.name, "observes the depth image (the stress runs image-free)"))
-        else:
-            specs.append(str(path))
+        specs.append(str(path))
     return specs, skipped
 
 
-def sweep_spec(spec: StressSpec, axis: StressAxis, policy: str) -> S.SweepSpec:
-    """The one-axis grid sweep of ``axis`` for ``policy``."""
+def sweep_spec(
+    spec: StressSpec,
+    axis: StressAxis,
+    policy: str,
+    image: bool = False,
+    policy_env: tuple[tuple[str, Any], ...] = (),
+) -> S.SweepSpec:
+    """The one-axis grid sweep of ``axis`` for ``policy`` on its env (``image``,
+    ``policy_env``: ``ResolvedPolicy.episode_env``)."""
     grid = f"{axis.param}={axis.low:g}:{axis.high:g}:{spec.levels}"
     return S.SweepSpec("grid", (grid,), 0, 0, axis.scenario, spec.episodes, spec.seed,
-                       spec.noise, spec.duration_s, policy, spec.perception)  # fmt: skip
+                       spec.noise, spec.duration_s, policy, spec.perception,
+                       image=image, policy_env=policy_env)  # fmt: skip
 
 
-def groups_of(spec: StressSpec, out: Path) -> list[S.SweepGroup]:
-    """A sweep per policy and axis, into ``out/<policy>/<axis>/``. The levels are planned (and
-    every level's env and controller built, so a bad one is refused now) once per axis: they
-    do not depend on the policy."""
+def groups_of(spec: StressSpec, out: Path, depth_obs: str | None = None) -> list[S.SweepGroup]:
+    """A sweep per policy and axis, into ``out/<policy>/<axis>/``, each on the env its policy
+    runs on (``depth_obs``: ``--depth-obs``). The levels are planned (and every level's env
+    and controller built, so a bad one is refused now) once per axis: they do not depend on
+    the policy."""
     from inspect_env.evaluation.harness import _labels
+    from inspect_env.training.policies import resolve_policy
 
     labels = _labels(list(spec.policies))
+    envs = [resolve_policy(p).episode_env(False, depth_obs, spec.perception)
+            for p in spec.policies]  # fmt: skip
     groups = []
     for name in spec.axes:
         axis = AXES[name]
         settings = S.plan(sweep_spec(spec, axis, "admittance"), with_nominal=False)
-        for label, policy in zip(labels, spec.policies, strict=True):
+        for label, policy, env in zip(labels, spec.policies, envs, strict=True):
             folder = out / label / name
-            groups.append(S.SweepGroup(sweep_spec(spec, axis, policy), settings, folder))
+            groups.append(S.SweepGroup(sweep_spec(spec, axis, policy, *env), settings, folder))
     return groups
 
 
@@ -280,7 +291,8 @@ def spec_of(args: argparse.Namespace, argv: Sequence[str]) -> StressSpec:
     clash = sorted(given & {"--scenario", "--episodes", "--image", "--part", "--overwrite"})
     if clash:
         raise ConfigError(f"--stress sets each axis's scenario and episodes and runs "
-                          f"image-free; drop {', '.join(clash)} (--stress-episodes N sets the "
+                          f"image-free but for a policy that reads the image; drop "
+                          f"{', '.join(clash)} (--stress-episodes N sets the "
                           "episodes)")  # fmt: skip
     if getattr(args, "calibration", None) is not None:
         raise ConfigError(
@@ -294,12 +306,11 @@ def spec_of(args: argparse.Namespace, argv: Sequence[str]) -> StressSpec:
         raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
     if args.policy:
         policies = list(dict.fromkeys(args.policy))
-        for p in policies:
-            if resolve_policy(p).needs_image:
-                raise ConfigError(f"policy {p}: the stress runs the image-free env only")
+        for p in policies:  # refuses a policy that cannot run (no image with the surrogate)
+            resolve_policy(p).episode_env(False, args.depth_obs, args.perception)
         skipped: list[tuple[str, str]] = []
     else:
-        policies, skipped = default_policies()
+        policies, skipped = default_policies(args.perception)
     return StressSpec(axes, args.stress_levels, args.stress_episodes, args.seed, args.noise,
                       args.duration, args.perception, tuple(policies), tuple(skipped))  # fmt: skip
 
@@ -333,7 +344,7 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     try:
         spec = spec_of(args, argv)
         out = args.out or Path("results") / time.strftime("stress-%Y%m%d-%H%M%S")
-        groups = groups_of(spec, out)
+        groups = groups_of(spec, out, args.depth_obs)
         backend = P.make_backend(args.workers, args.ray, args.retries)
         open_run(out, spec)
     except InspectEnvError as exc:
@@ -344,15 +355,17 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     for name, why in spec.skipped:
         print(f"stress: not run: {name}: {why}", file=sys.stderr)
     prov = Provenance(["inspect-env", "eval", *argv], gl=False)
+    image, gl_seen = any(g.spec.image for g in groups), []
     undo = terminate_as_interrupt()
     try:
-        results = S.run_groups(groups, backend)
+        results = S.run_groups(groups, backend, gl_seen)
     except KeyboardInterrupt as exc:
-        S.record_provenance(out, prov.as_dict(False, gl=P.GL_NOT_USED))
+        S.record_provenance(out, prov.as_dict(False, gl=P.gl_of_run(image, gl_seen)))
         return S.interrupted(exc, out)
     finally:
         undo()
         P.close_backend(backend)
+    gl = P.gl_of_run(image, gl_seen)
     failures = [
         f"{g.out.relative_to(out)}: {line}"
         for g, (_, lines) in zip(groups, results, strict=True)
@@ -364,10 +377,8 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     write_csv(out / "stress.csv", rows)
     figures = [] if args.no_plots else write_figures(out, spec, rows)
     complete = not failures
-    S.record_provenance(out, prov.as_dict(complete, gl=P.GL_NOT_USED))  # every run: a resume too
-    table = write_report(
-        out, spec, rows, figures, failures, prov.as_dict(complete, gl=P.GL_NOT_USED)
-    )
+    S.record_provenance(out, prov.as_dict(complete, gl=gl))  # every run: a resume too
+    table = write_report(out, spec, rows, figures, failures, prov.as_dict(complete, gl=gl))
     print(table)
     for line in failures:
         print(f"inspect-env eval: error: {line}", file=sys.stderr)

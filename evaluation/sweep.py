@@ -9,8 +9,11 @@ Usage::
         [--workers N] [--ray [ADDRESS]] [--retries K] [--no-plots] [--list]
 
 Every setting runs the same episodes: seeds ``BASE + i`` of one scenario, so settings differ
-only by what is swept. The scenario's own setting ("nominal": for randomised, the paper's
-theta_max 20 deg with our s = 0.75) is always run too and marked, unless the sweep contains it.
+only by what is swept. The env is the image-free one, or for a policy that reads the depth image
+the image env with the options it records (a pixels policy's ``depth_obs_source``), as
+``inspect-env eval`` builds it (``ResolvedPolicy.episode_env``). The scenario's own setting
+("nominal": for randomised, the paper's theta_max 20 deg with our s = 0.75) is always run too
+and marked, unless the sweep contains it.
 
 Outputs in ``--out`` (default ``results/sweep-<timestamp>/``): ``sweep.json`` (the sweep as
 asked and its settings), ``episodes.jsonl`` (one line per finished episode: setting, seed,
@@ -89,6 +92,10 @@ class SweepSpec:
     # resume with another file, or the same file changed, is refused
     calibration: str | None = None
     calibration_sha256: str | None = None
+    # the env the policy runs on (ResolvedPolicy.episode_env): the image env for a policy that
+    # reads the depth image, with the options it records (a pixels policy's depth_obs_source)
+    image: bool = False
+    policy_env: tuple[tuple[str, Any], ...] = ()
 
 
 def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -112,8 +119,9 @@ def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
 
 
 def job_of(spec: SweepSpec, setting: dict[str, Any]) -> P.EpisodeJob:
-    """The episode job of one setting (``{}``: the scenario's own, nominal setting)."""
-    controller, env, noise = [], [], spec.noise
+    """The episode job of one setting (``{}``: the scenario's own, nominal setting), on the
+    env the policy runs on (``spec.image``, ``spec.policy_env``) with the setting over it."""
+    controller, env, noise = [], list(spec.policy_env), spec.noise
     for name, value in setting.items():
         p = SP.PARAMS[name]
         if p.target == "noise":
@@ -129,11 +137,11 @@ def job_of(spec: SweepSpec, setting: dict[str, Any]) -> P.EpisodeJob:
         spec.scenario,
         spec.policy,
         noise,
-        False,
+        spec.image,
         spec.duration_s,
         perception_model=spec.perception,
         controller=tuple(sorted(controller)),
-        env=tuple(sorted(env)),
+        env=tuple(sorted(dict(env).items())),
     )
 
 
@@ -290,19 +298,24 @@ class SweepGroup:
 
 
 def run(
-    spec: SweepSpec, settings: list[dict], out: Path, backend: P.Backend
+    spec: SweepSpec,
+    settings: list[dict],
+    out: Path,
+    backend: P.Backend,
+    gl_seen: list[dict[str, str]] | None = None,
 ) -> tuple[dict[tuple[int, int], dict], list[str]]:
     """Run the episodes not yet in ``out``; returns all finished ones and the failures."""
-    ((done, failures),) = run_groups([SweepGroup(spec, settings, out)], backend)
+    ((done, failures),) = run_groups([SweepGroup(spec, settings, out)], backend, gl_seen)
     return done, failures
 
 
 def run_groups(
-    groups: list[SweepGroup], backend: P.Backend
+    groups: list[SweepGroup], backend: P.Backend, gl_seen: list[dict[str, str]] | None = None
 ) -> list[tuple[dict[tuple[int, int], dict], list[str]]]:
     """Run the episodes not yet in each group's folder, all groups' episodes in one queue
     (one progress bar, the workers kept busy across groups); per group, all its finished
-    episodes by ``(setting, seed)`` and its failures."""
+    episodes by ``(setting, seed)`` and its failures. ``gl_seen`` gets the GL each process
+    that rendered an episode rendered with (for :func:`parallel.gl_of_run`)."""
     from tqdm import tqdm
 
     dones, todo, stores = [], [], []
@@ -334,6 +347,8 @@ def run_groups(
         def on_result(key: tuple[int, int, int], value: tuple[dict, Any]) -> None:
             g, i, seed = key
             dones[g][(i, seed)] = value[0]
+            if gl_seen is not None and value[2] is not None and value[2] not in gl_seen:
+                gl_seen.append(value[2])
             stores[g].add(i, seed, value[0])
             bar.update()
 
@@ -414,14 +429,13 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
     cal = calibration_record(resolve_calibration(args.calibration))
-    if resolve_policy(args.policy).needs_image:
-        raise ConfigError(f"policy {args.policy}: sweeps run the image-free env only")
+    image, policy_env = resolve_policy(args.policy).episode_env(perception=args.perception)
     return SweepSpec(args.mode, tuple(args.param), args.samples if args.mode == "random" else 0,
                      args.sample_seed if args.mode == "random" else 0, args.scenario,
                      args.episodes, args.seed, args.noise, args.duration, args.policy,
                      args.perception, part.get("part", ()), part.get("part_units", "m"),
                      float(args.part_scale), cal and cal["path"],
-                     cal and cal["sha256"])  # fmt: skip
+                     cal and cal["sha256"], image, policy_env)  # fmt: skip
 
 
 def finish(out: Path, spec: SweepSpec, settings: list[dict], done: dict, plots: bool) -> str:
@@ -488,18 +502,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InspectEnvError as exc:
         print(f"inspect-env sweep: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    # image-free only (_spec refuses image policies): nothing renders, no GL to record
+    # the GL is recorded from the processes that render (parallel.gl_of_run), not probed here
     prov = Provenance(["inspect-env", "sweep", *argv], gl=False)
-    gl = P.GL_NOT_USED
+    gl_seen: list[dict[str, str]] = []
     undo = terminate_as_interrupt()
     try:
-        done, failures = run(spec, settings, out, backend)
+        done, failures = run(spec, settings, out, backend, gl_seen)
     except KeyboardInterrupt as exc:
-        record_provenance(out, prov.as_dict(False, gl=gl))
+        record_provenance(out, prov.as_dict(False, gl=P.gl_of_run(spec.image, gl_seen)))
         return interrupted(exc, out)
     finally:
         undo()
         P.close_backend(backend)
+    gl = P.gl_of_run(spec.image, gl_seen)
     complete = not failures and len(done) == len(settings) * spec.episodes
     latest = prov.as_dict(complete, gl=gl)
     record_provenance(out, latest)

@@ -1,8 +1,9 @@
 """The files of a sweep that make it resumable: ``sweep.json`` and ``episodes.jsonl``.
 
 ``sweep.json`` holds the sweep as asked, its settings and the calibration file it plays
-(``calibration``: path, SHA-256, servo, depth terms; null for none); a folder is resumed only
-by the same sweep. ``episodes.jsonl`` gets one line per finished episode (setting index, seed,
+(``calibration``: path, SHA-256, servo, depth terms; null for none); a folder is resumed only by
+the same sweep (a field added to the sweep since the folder was written, at its default, leaves
+it the same sweep). ``episodes.jsonl`` gets one line per finished episode (setting index, seed,
 results.json record), written, flushed and ``fsync``-ed before the parent counts the episode
 done, so a kill at any moment loses at most the line being written: a last line without its
 newline is cut off on reopening and its episode runs again. Episodes that failed for good are
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict
+from dataclasses import MISSING, asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +33,8 @@ def open_store(out: Path, spec: Any, settings: list[dict]) -> dict[tuple[int, in
     want = {"spec": asdict(spec), "settings": settings, "calibration": calibration}
     if meta.is_file():
         have, want_json = json.loads(meta.read_text()), json.loads(json.dumps(want))
+        if isinstance(have.get("spec"), dict):
+            have["spec"] = {**_added_at_default(spec, have["spec"]), **have["spec"]}
         if have != want_json:  # compared as stored (tuples are JSON lists)
             spec = want_json["spec"]
             diff = [k for k in spec if have.get("spec", {}).get(k) != spec[k]]
@@ -45,6 +48,16 @@ def open_store(out: Path, spec: Any, settings: list[dict]) -> dict[tuple[int, in
         prepare_out_dir(out)
         meta.write_text(json.dumps(want, indent=2) + "\n")
     return _read_episodes(out / "episodes.jsonl")
+
+
+def _added_at_default(spec: Any, stored: dict[str, Any]) -> dict[str, Any]:
+    """The fields of ``spec`` that a sweep.json written before they existed lacks, where
+    ``spec`` has them at their defaults (what the older code ran), so such a sweep resumes."""
+    return {
+        f.name: json.loads(json.dumps(f.default))
+        for f in fields(spec)
+        if f.name not in stored and f.default is not MISSING and getattr(spec, f.name) == f.default
+    }
 
 
 def _read_episodes(path: Path) -> dict[tuple[int, int], dict]:

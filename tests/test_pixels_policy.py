@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from inspect_env.core.constants import ACTION_ANGULAR_SCALE_RADPS
-from inspect_env.core.errors import ConfigError, ModelError
+from inspect_env.core.errors import ConfigError, InspectEnvError, ModelError
 from inspect_env.evaluation import harness
 from inspect_env.training import train
 from inspect_env.training.policies import ModelPolicy, load_model, resolve_policy
@@ -192,3 +192,119 @@ def test_training_a_pixels_file_on_the_image_free_env_is_refused(tmp_path, capsy
     argv = ["--config", "ppo_pixels.yml", "--eval-perception", "surrogate", "--out", str(tmp_path)]
     assert train.main(argv) == 2
     assert "makes no depth image" in capsys.readouterr().err
+
+
+# --- every command that runs a policy builds the env the pixels zip records -----------------
+def _job_env(job) -> dict:
+    from inspect_env.evaluation import parallel as P
+
+    env = P.make_env(job)
+    try:
+        cfg = env.cfg
+        return {"image": cfg.include_depth, "depth_obs_source": cfg.depth_obs_source,
+                "raycast_method": cfg.raycast_method}  # fmt: skip
+    finally:
+        env.close()
+
+
+RECORDED = {"image": True, **RAYCAST}
+
+
+def test_stress_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_path, capsys):
+    from inspect_env.evaluation import stress
+    from inspect_env.evaluation import sweep as S
+
+    out = tmp_path / "st"
+    argv = ["--stress", "servo_gain", "--policy", str(tiny), "--stress-levels", "2",
+            "--stress-episodes", "1", "--duration", "0.3", "--workers", "1", "--no-plots",
+            "--out", str(out)]  # fmt: skip
+    assert harness.main(argv) == 0, capsys.readouterr().err
+    sweep = json.loads((out / "tiny" / "servo_gain" / "sweep.json").read_text())
+    assert sweep["spec"]["image"] and dict(sweep["spec"]["policy_env"]) == RAYCAST
+    episodes = (out / "tiny" / "servo_gain" / "episodes.jsonl").read_text().splitlines()
+    assert len(episodes) == 2  # both levels ran (a pixels policy on the image-free env raises)
+    spec = stress.spec_of(harness.build_parser().parse_args(argv), argv)
+    (group,) = stress.groups_of(spec, out)
+    assert _job_env(S.job_of(group.spec, group.settings[0])) == RECORDED
+    rendered = [*argv, "--depth-obs", "render"]
+    args = harness.build_parser().parse_args(rendered)
+    (group,) = stress.groups_of(stress.spec_of(args, rendered), out, args.depth_obs)
+    assert _job_env(S.job_of(group.spec, {}))["depth_obs_source"] == "render"
+
+
+def test_sweep_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_path, capsys):
+    from inspect_env.evaluation import sweep as S
+
+    out = tmp_path / "sw"
+    argv = ["--param", "servo_gain=0.9,1.1", "--policy", str(tiny), "--episodes", "1",
+            "--duration", "0.3", "--workers", "1", "--no-plots", "--out", str(out)]  # fmt: skip
+    assert S.main(argv) == 0, capsys.readouterr().err
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 3  # nominal + 2
+    spec = S._spec(S.build_parser().parse_args(argv))
+    assert _job_env(S.job_of(spec, {"servo_gain": 0.9})) == RECORDED
+    assert S.main([*argv[:-1], str(tmp_path / "sw2"), "--perception", "surrogate"]) == 2
+    assert "--perception surrogate makes no depth image" in capsys.readouterr().err
+
+
+def test_dataset_records_a_trained_zip_on_the_observation_its_json_records(
+    tiny, tmp_path, monkeypatch
+):
+    minari = pytest.importorskip("minari")
+    from inspect_env.cli import main as cli
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    argv = ["dataset", "--id", "inspect/test-pixels-v0", "--policy", str(tiny), "--episodes",
+            "1", "--seed", "5", "--duration", "0.3"]  # fmt: skip
+    assert cli(argv) == 0
+    ds = minari.load_dataset("inspect/test-pixels-v0")
+    (ep,) = list(ds.iterate_episodes())
+    n = ep.actions.shape[0]
+    assert n == 9 and ep.observations["depth"].shape == (n + 1, 60, 106, 1)
+    kwargs = ds.spec.env_spec.kwargs
+    assert ds.spec.env_spec.id == "InspectSurface-v1" and kwargs["include_depth"]
+    assert {k: kwargs[k] for k in RAYCAST} == RAYCAST
+    env = ds.recover_environment()
+    obs, _ = env.reset(seed=5)  # the recorded image, from the env the spec rebuilds
+    np.testing.assert_array_equal(obs["depth"], ep.observations["depth"][0])
+    env.close()
+
+
+def test_the_bridge_and_replay_refuse_a_ray_cast_zip_in_one_line(tiny, tmp_path, capsys):
+    from inspect_env.cli import main as cli
+    from inspect_env.cli import real
+
+    args = real._bridge_parser().parse_args(["--robot", "127.0.0.9", "--policy", str(tiny)])
+    with pytest.raises(InspectEnvError, match="observes the ray-cast depth image") as exc:
+        real.build_bridge(args, None)  # before it reaches for the arm
+    assert "\n" not in str(exc.value)
+    out = tmp_path / "rp"
+    assert cli(["replay", str(tmp_path), "--policy", str(tiny), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "observes the ray-cast depth image" in err and "\n" not in err
+    assert not out.exists()
+    rendered = tmp_path / "rendered.zip"  # the same policy trained on the render: it runs
+    shutil.copy(tiny, rendered)
+    cfg = json.loads(tiny.with_suffix(".json").read_text())
+    cfg["env"]["depth_obs_source"] = "render"
+    rendered.with_suffix(".json").write_text(json.dumps(cfg))
+    policy, needs_depth = real.load_policy(str(rendered), 1 / 30)
+    assert needs_depth and isinstance(policy, ModelPolicy)
+
+
+def test_compare_and_the_report_name_the_ray_cast_image(tiny, tmp_path, capsys):
+    from inspect_env.evaluation import compare
+
+    argv = ["--policy", str(tiny), "--scenario", "randomised", "--episodes", "1",
+            "--duration", "0.3", "--workers", "1", "--no-plots", "--out"]  # fmt: skip
+    ray, rendered = tmp_path / "ray", tmp_path / "rendered"
+    assert harness.main([*argv, str(ray)]) == 0
+    assert harness.main([*argv, str(rendered), "--depth-obs", "render"]) == 0
+    assert "image env (depth image ray-cast);" in (ray / "report.md").read_text()
+    assert "image env;" in (rendered / "report.md").read_text()
+    out = tmp_path / "cmp"
+    assert compare.main([str(ray), str(rendered), "--no-plots", "--out", str(out)]) == 0
+    lines = (out / "comparison.md").read_text().splitlines()
+    (ray_line,) = [x for x in lines if x.startswith("- **") and f"({ray};" in x]
+    (render_line,) = [x for x in lines if x.startswith("- **") and f"({rendered};" in x]
+    assert "image (depth image ray-cast), estimator" in ray_line
+    assert ", image, estimator" in render_line

@@ -216,3 +216,26 @@ def test_a_sweep_killed_by_sigkill_resumes_to_the_same_episodes(whole, tmp_path)
     assert subprocess.run([*cli, "--workers", "2", "--out", str(out)], env=env).returncode == 0
     rows = _rows(out)
     assert len(rows) == 6 and _by_key(rows) == _by_key(_rows(whole))
+
+
+def test_a_sweep_written_before_a_field_existed_resumes_at_its_default(tmp_path):
+    """sweep.json from before ``image`` and ``policy_env`` (the env a policy records) were
+    added: the same sweep where they are at their defaults, another one where they are not."""
+    from dataclasses import replace
+
+    from inspect_env.evaluation.sweep_store import open_store
+
+    spec = S.SweepSpec("grid", ("s=0.6",), 0, 0, "randomised", 1, 0, "d405", 0.5, "admittance")
+    settings = [{"s": 0.6}]
+    open_store(tmp_path, spec, settings)
+    meta = tmp_path / "sweep.json"
+    old = json.loads(meta.read_text())
+    for key in ("image", "policy_env"):
+        del old["spec"][key]
+    meta.write_text(json.dumps(old))
+    assert open_store(tmp_path, spec, settings) == {}
+    pixels = replace(spec, image=True, policy_env=(("depth_obs_source", "raycast"),))
+    with pytest.raises(ConfigError, match="differs in: image, policy_env"):
+        open_store(tmp_path, pixels, settings)
+    with pytest.raises(ConfigError, match="differs in: params"):
+        open_store(tmp_path, replace(spec, params=("s=0.7",)), settings)

@@ -500,6 +500,39 @@ class ResolvedPolicy:
     needs_image: bool = False
     env: tuple[tuple[str, Any], ...] = ()  # env options it needs (LoadedModel.env_options)
 
+    def episode_env(
+        self, image: bool = False, depth_obs: str | None = None, perception: str = "pipeline"
+    ) -> tuple[bool, tuple[tuple[str, Any], ...]]:
+        """Whether an episode of this policy runs on the image env, and the env options it
+        runs with (sorted pairs): the image env where ``image`` (``--image``) asks for it or the
+        policy reads the depth image; the options the policy records (a pixels policy's
+        ``depth_obs_source`` and ``raycast_method``), with ``depth_obs`` (``--depth-obs``) over
+        its ``depth_obs_source`` on the image env. The one place ``inspect-env eval``, ``eval
+        --stress``, ``sweep`` and ``dataset`` take a policy's env from. ``InspectEnvError``
+        where ``perception`` is ``"surrogate"`` (no depth image) and the run needs the image."""
+        run_image = bool(image or self.needs_image)
+        if perception == "surrogate" and run_image:
+            why = "drop --image" if image else f"policy {self.spec} needs the depth image"
+            raise InspectEnvError(f"--perception surrogate makes no depth image: {why}")
+        own = dict(self.env)
+        if run_image and depth_obs is not None:
+            own["depth_obs_source"] = depth_obs
+        return run_image, tuple(sorted(own.items()))
+
+    def camera_problem(self) -> str | None:
+        """Why this policy cannot run on a camera's depth frames (``inspect-env bridge``,
+        ``replay``), or None: a policy that observes the ray-cast depth image
+        (``depth_obs_source`` raycast) would see a measured frame, which is like the render,
+        not like the ray cast it learnt on."""
+        if not self.needs_image or dict(self.env).get("depth_obs_source") != "raycast":
+            return None
+        return (
+            f"policy {self.spec} observes the ray-cast depth image (its run config: "
+            "depth_obs_source raycast), and a camera gives a measured one, like the render: "
+            "train it with depth_obs_source render (inspect-env eval --policy ... --depth-obs "
+            "render shows how it does on the rendered image)"
+        )
+
 
 def _named(spec: str) -> ResolvedPolicy:
     make: Callable[[AdmittanceConfig | None, float], Policy] = controller_maker(spec)

@@ -56,7 +56,9 @@ WATCHDOG_CEILING_HZ = 500.0  # the RTDE rate
 
 def load_policy(spec: str, ctrl_dt_s: float) -> tuple[Any, bool]:
     """``(policy, needs_depth)`` for any spec ``inspect-env eval`` accepts
-    (``inspect_env.training.policies.resolve_policy``), on the default controller."""
+    (``inspect_env.training.policies.resolve_policy``), on the default controller;
+    ``InspectEnvError`` for one that cannot run on a camera's depth frames (a pixels policy
+    trained on the ray-cast image: ``ResolvedPolicy.camera_problem``)."""
     if spec == "excitation":  # bridge only: identifies the arm (inspect-env calibrate servo)
         from inspect_env.real.excitation import ExcitationPolicy
 
@@ -64,6 +66,8 @@ def load_policy(spec: str, ctrl_dt_s: float) -> tuple[Any, bool]:
     from inspect_env.training.policies import resolve_policy
 
     resolved = resolve_policy(spec)
+    if problem := resolved.camera_problem():
+        raise InspectEnvError(problem)
     return resolved.make(None, ctrl_dt_s), resolved.needs_image
 
 
