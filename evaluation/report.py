@@ -476,17 +476,29 @@ def _why(e: dict, r: dict | None = None) -> str:
 
 
 def _why_tracking(e: dict, r: dict) -> str:
-    reasons = [f"terminated: {e['termination_reason']}"] if e["termination_reason"] else []
-    err, limit = num(e.get("tracking_error_deg")), num(r.get("success_error_deg"))
-    if math.isnan(err) or err > limit:
-        reasons.append(f"tracking error over {limit:g} deg")
+    """The parts of the success rule a scanning episode missed, judged from its record by the
+    metric's own rule (:func:`inspect_env.envs.metrics.judgement`), so the reason and the
+    episode's ``success`` never disagree."""
+    limit, bar = num(r.get("success_error_deg")), r.get("min_follow_ratio")
     v_max, peak_v = num(r["controller"].get("v_max")), num(e.get("peak_linear_speed_mps"))
-    if peak_v > v_max * (1.0 + M.SPEED_TOLERANCE):
-        reasons.append(f"peak speed {peak_v:.3f} m/s over v_max")
-    bar, follow = r.get("min_follow_ratio"), num(e.get("follow_ratio"))
-    if bar is not None and follow < bar:
-        reasons.append(f"did not follow the operator (follow ratio under {bar:g})")
-    return ", ".join(reasons) or "missed the success rule"
+    verdict = M.judgement(
+        bool(e["termination_reason"]),
+        num(e.get("tracking_error_deg")),
+        peak_v,
+        v_max,
+        limit,
+        num(e.get("follow_ratio")),
+        bar,
+    )
+    words = {
+        "terminated": lambda: f"terminated: {e['termination_reason']}",
+        "error": lambda: f"tracking error over {limit:g} deg",
+        "speed": lambda: f"peak speed {peak_v:.3f} m/s over v_max",
+        "follow": lambda: f"did not follow the operator (follow ratio under {bar:g})",
+    }
+    # a judge version 1 record has no threshold to judge its error by: that part is not said
+    said = [p for p in verdict.missed if p != "error" or not math.isnan(limit)]
+    return ", ".join(words[part]() for part in said) or "missed the success rule"
 
 
 def by_surface(episodes: list[dict]) -> str:

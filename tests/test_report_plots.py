@@ -10,6 +10,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+from inspect_env.envs import metrics as M  # noqa: E402
 from inspect_env.evaluation import plots  # noqa: E402
 from inspect_env.evaluation import report as R  # noqa: E402
 from inspect_env.training.curves import curves_figure  # noqa: E402
@@ -113,3 +114,55 @@ def test_a_static_failure_line_is_as_before():
     assert lines[-1] == (
         "  - seed 4: plane, start 30.0 deg, final error 1.40 deg, tracking error 1.20 deg"
     )
+
+
+def _scan_run(
+    error_deg: float, peak_mps: float, follows: bool, operator: bool = True, termination: str = ""
+) -> M.EpisodeTrace:
+    n = 60  # 2 s at 30 Hz: the operator commands 4 cm of path when it moves
+    u = np.zeros((n, 6))
+    u[:, 0] = 0.02 if operator else 0.0
+    return M.EpisodeTrace(
+        t_s=np.arange(n) / 30.0, error_deg=np.full(n, error_deg), torque_nm=np.zeros(n),
+        saturated=np.zeros(n, bool), linear_speed_mps=np.full(n, peak_mps),
+        angular_speed_radps=np.zeros(n), perception_valid=np.ones(n, bool),
+        error_base=np.zeros((n, 3)), termination_reason=termination,
+        twist_cam=u.copy() if follows else np.zeros((n, 6)), operator_cmd=u,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("trace", "missed"),
+    [
+        (_scan_run(0.4, 0.02, follows=True), []),
+        (_scan_run(0.4, 0.02, follows=False, operator=False), []),  # nothing to follow
+        (_scan_run(3.0, 0.02, follows=True), ["tracking error over 2 deg"]),
+        (_scan_run(0.4, 0.02, follows=False), ["did not follow the operator"]),
+        (_scan_run(0.4, 0.3, follows=True), ["peak speed 0.300 m/s over v_max"]),
+        (_scan_run(3.0, 0.3, follows=False, termination="collision"),
+         ["terminated: collision", "tracking error over 2 deg", "peak speed 0.300 m/s",
+          "did not follow the operator"]),
+    ],
+)  # fmt: skip
+def test_the_report_says_why_exactly_where_the_metric_judged_a_scan_episode_failed(trace, missed):
+    """The episode's success (``metrics.episode_metrics``) and the report's reason (from its
+    results.json record) come from one judgement: a failure names each part it missed, a
+    success has no failure line."""
+    import json
+
+    r = _header("scan")
+    m = M.episode_metrics(trace, 1 / 30, r["controller"]["v_max"], "tracking",
+                          r["success_error_deg"], r["min_follow_ratio"])  # fmt: skip
+    e = {"seed": 1, "surface_kind": "sphere", "initial_error_deg": 12.0,
+         "termination_reason": trace.termination_reason, **m}  # fmt: skip
+    e = json.loads(json.dumps(R.jsonable(e)))  # as the report reads it back
+    lines = R.failures_section("scan", {**r, "episodes": [e]})
+    assert e["success"] == (not missed)
+    if not missed:
+        assert lines == [f"- scan: every episode succeeded ({r['success_rule']})."]
+        return
+    (line,) = [x for x in lines if "seed 1:" in x]
+    why = R._why(e, r)
+    assert why in line and why.count(", ") == len(missed) - 1
+    for part in missed:
+        assert part in why

@@ -196,6 +196,42 @@ def follow_ratio(trace: EpisodeTrace, ctrl_dt_s: float) -> float:
     return float(np.nan_to_num(along, nan=0.0).sum() / speed.sum())  # unmeasured: no travel
 
 
+MISSES = ("terminated", "error", "speed", "follow")  # the parts of the rule, in its order
+
+
+@dataclass(frozen=True)
+class Judgement:
+    """The success rule's verdict on one episode: ``missed``, the parts of the rule it missed
+    (of ``MISSES``, in that order: terminated, the judged error over the threshold, the peak
+    speed over the limit, not following the operator); a success misses none."""
+
+    missed: tuple[str, ...]
+
+    @property
+    def success(self) -> bool:
+        return not self.missed
+
+
+def judgement(
+    terminated: bool,
+    error_deg: float,
+    peak_linear_mps: float,
+    v_max_mps: float,
+    threshold_deg: float = SUCCESS_ERROR_DEG,
+    follow: float = math.nan,
+    min_follow: float | None = None,
+) -> Judgement:
+    """The success rule of the module docstring with what it missed (``error_deg``: the
+    judged error [deg]; ``follow``: the episode's ``follow_ratio``, judged against
+    ``min_follow`` where given and not NaN). The one judgement: :func:`is_success` and the
+    report's reasons (``evaluation.report``) both read it."""
+    within = math.isfinite(error_deg) and error_deg <= threshold_deg
+    slow = not peak_linear_mps > v_max_mps * (1.0 + SPEED_TOLERANCE)
+    followed = min_follow is None or math.isnan(follow) or follow >= min_follow
+    met = (not terminated, within, slow, followed)
+    return Judgement(tuple(name for name, ok in zip(MISSES, met, strict=True) if not ok))
+
+
 def is_success(
     terminated: bool,
     error_deg: float,
@@ -205,13 +241,11 @@ def is_success(
     follow: float = math.nan,
     min_follow: float | None = None,
 ) -> bool:
-    """The success rule of the module docstring (``error_deg``: the judged error [deg];
-    ``follow``: the episode's ``follow_ratio``, judged against ``min_follow`` where given and
-    not NaN)."""
-    within = math.isfinite(error_deg) and error_deg <= threshold_deg
-    slow = not peak_linear_mps > v_max_mps * (1.0 + SPEED_TOLERANCE)
-    followed = min_follow is None or math.isnan(follow) or follow >= min_follow
-    return bool(not terminated and within and slow and followed)
+    """Whether the episode met the success rule (:func:`judgement`)."""
+    verdict = judgement(
+        terminated, error_deg, peak_linear_mps, v_max_mps, threshold_deg, follow, min_follow
+    )
+    return verdict.success
 
 
 def rms_difference_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> float:
