@@ -355,7 +355,8 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     for name, why in spec.skipped:
         print(f"stress: not run: {name}: {why}", file=sys.stderr)
     prov = Provenance(["inspect-env", "eval", *argv], gl=False)
-    image, gl_seen = any(g.spec.image for g in groups), []
+    image = any(g.spec.image for g in groups)
+    gl_seen: list[dict[str, str]] = []
     undo = terminate_as_interrupt()
     try:
         results = S.run_groups(groups, backend, gl_seen)

@@ -121,7 +121,8 @@ def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
 def job_of(spec: SweepSpec, setting: dict[str, Any]) -> P.EpisodeJob:
     """The episode job of one setting (``{}``: the scenario's own, nominal setting), on the
     env the policy runs on (``spec.image``, ``spec.policy_env``) with the setting over it."""
-    controller, env, noise = [], list(spec.policy_env), spec.noise
+    controller: list[tuple[str, Any]] = []
+    env, noise = list(spec.policy_env), spec.noise
     for name, value in setting.items():
         p = SP.PARAMS[name]
         if p.target == "noise":
@@ -344,11 +345,12 @@ def run_groups(
     try:
         stores = [Appender(group.out / "episodes.jsonl") for group in groups]
 
-        def on_result(key: tuple[int, int, int], value: tuple[dict, Any]) -> None:
+        def on_result(key: tuple[int, int, int], value: tuple[dict, Any, Any]) -> None:
             g, i, seed = key
             dones[g][(i, seed)] = value[0]
-            if gl_seen is not None and value[2] is not None and value[2] not in gl_seen:
-                gl_seen.append(value[2])
+            gl = value[2]  # (record, trace, gl): parallel.run_episode_task
+            if gl_seen is not None and gl is not None and gl not in gl_seen:
+                gl_seen.append(gl)
             stores[g].add(i, seed, value[0])
             bar.update()
 
