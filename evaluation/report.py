@@ -25,7 +25,7 @@ import csv
 import json
 import math
 import shutil
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import fields
 from importlib import resources
 from pathlib import Path
@@ -295,6 +295,12 @@ def policy_name(details: Any) -> str:
     return NAMED_POLICY_TEXT.get(str(details), f"policy {details}")
 
 
+def ray_cast_image(env: Mapping[str, Any]) -> bool:
+    """Whether a results.json's ``env`` is the image env with its depth image ray-cast
+    (``depth_obs_source`` raycast: a pixels policy's run config, or ``--depth-obs``)."""
+    return bool(env.get("image")) and env.get("options", {}).get("depth_obs_source") == "raycast"
+
+
 def run_header(policy: Any, noise: str, image: bool, out: Path, depth_obs: str = "render") -> str:
     if not image:
         env = "image-free env (ray-cast ROI: same noise model, same estimator)"
@@ -470,17 +476,29 @@ def _why(e: dict, r: dict | None = None) -> str:
 
 
 def _why_tracking(e: dict, r: dict) -> str:
-    reasons = [f"terminated: {e['termination_reason']}"] if e["termination_reason"] else []
-    err, limit = num(e.get("tracking_error_deg")), num(r.get("success_error_deg"))
-    if math.isnan(err) or err > limit:
-        reasons.append(f"tracking error over {limit:g} deg")
+    """The parts of the success rule a scanning episode missed, judged from its record by the
+    metric's own rule (:func:`inspect_env.envs.metrics.judgement`), so the reason and the
+    episode's ``success`` never disagree."""
+    limit, bar = num(r.get("success_error_deg")), r.get("min_follow_ratio")
     v_max, peak_v = num(r["controller"].get("v_max")), num(e.get("peak_linear_speed_mps"))
-    if peak_v > v_max * (1.0 + M.SPEED_TOLERANCE):
-        reasons.append(f"peak speed {peak_v:.3f} m/s over v_max")
-    bar, follow = r.get("min_follow_ratio"), num(e.get("follow_ratio"))
-    if bar is not None and follow < bar:
-        reasons.append(f"did not follow the operator (follow ratio under {bar:g})")
-    return ", ".join(reasons) or "missed the success rule"
+    verdict = M.judgement(
+        bool(e["termination_reason"]),
+        num(e.get("tracking_error_deg")),
+        peak_v,
+        v_max,
+        limit,
+        num(e.get("follow_ratio")),
+        bar,
+    )
+    words = {
+        "terminated": lambda: f"terminated: {e['termination_reason']}",
+        "error": lambda: f"tracking error over {limit:g} deg",
+        "speed": lambda: f"peak speed {peak_v:.3f} m/s over v_max",
+        "follow": lambda: f"did not follow the operator (follow ratio under {bar:g})",
+    }
+    # a judge version 1 record has no threshold to judge its error by: that part is not said
+    said = [p for p in verdict.missed if p != "error" or not math.isnan(limit)]
+    return ", ".join(words[part]() for part in said) or "missed the success rule"
 
 
 def by_surface(episodes: list[dict]) -> str:
@@ -562,7 +580,9 @@ def build_report(
     tail = ["", "## Provenance", "", *summary_lines(provenance)] if provenance else []
     if first is None:
         return "\n".join([*lines, status, "", "No episode finished.", *tail]) + "\n"
-    env = "image env" if first["env"]["image"] else "image-free env (ray-cast ROI)"
+    env = "image-free env (ray-cast ROI)"
+    if first["env"]["image"]:
+        env = "image env" + (" (depth image ray-cast)" if ray_cast_image(first["env"]) else "")
     lines += [
         f"Policy: {first.get('policy_name') or policy_name(first['policy'])}; {env}; noise "
         f"preset {first['env']['error_model']['depth_noise']}.",
