@@ -16,7 +16,8 @@ condition), ``success_error_deg`` and ``min_follow_ratio``; a static scene's has
 the policy against the human baseline (paper Table I, ``evaluation/data/human_trials.csv``) and
 against the paper's 6 s and 0.4 deg (not for scan, which the paper has no number for), the MuJoCo
 run against the 1-DOF reference (the paper's controller only), the error-model terms that were
-on, and the provenance.
+on, the failed episodes (each line names every part of the success rule it missed, with the
+figure, e.g. "peak speed 0.112 m/s > 0.105 m/s": :func:`_why`), and the provenance.
 """
 
 from __future__ import annotations
@@ -460,45 +461,50 @@ def paper_section(results: dict[str, dict]) -> list[str]:
     return lines
 
 
-def _why(e: dict, r: dict | None = None) -> str:
-    """Why an episode failed; for a scanning run (``r``'s judge ``tracking``), every part of
-    the rule it missed, the following condition by name."""
-    if r is not None and r.get("judge") == "tracking":
-        return _why_tracking(e, r)
-    if e["termination_reason"]:
-        return f"terminated: {e['termination_reason']}"
-    final = num(e["final_error_deg"])
-    return (
-        "optical axis off the surface at the end"
-        if math.isnan(final)
-        else (f"final error {final:.2f} deg")
-    )
-
-
-def _why_tracking(e: dict, r: dict) -> str:
-    """The parts of the success rule a scanning episode missed, judged from its record by the
-    metric's own rule (:func:`inspect_env.envs.metrics.judgement`), so the reason and the
-    episode's ``success`` never disagree."""
-    limit, bar = num(r.get("success_error_deg")), r.get("min_follow_ratio")
-    v_max, peak_v = num(r["controller"].get("v_max")), num(e.get("peak_linear_speed_mps"))
+def _why(e: dict, r: dict) -> str:
+    """Every part of the success rule an episode missed, judged from its record by the metric's
+    own rule (:func:`inspect_env.envs.metrics.judgement`), so the reason and the episode's
+    ``success`` never disagree. A static scene (``r``'s judge ``final``) judges the final error
+    against ``metrics.SUCCESS_ERROR_DEG`` (its results.json records no threshold); a scanning
+    one (judge ``tracking``) the tracking error against its ``success_error_deg``, and the
+    following condition."""
+    tracking = r.get("judge") == "tracking"
+    limit = num(r.get("success_error_deg")) if tracking else M.SUCCESS_ERROR_DEG
+    error = num(e.get("tracking_error_deg" if tracking else "final_error_deg"))
+    bar = r.get("min_follow_ratio") if tracking else None
+    v_max = num(r.get("controller", {}).get("v_max"))
+    peak_v = num(e.get("peak_linear_speed_mps"))
     verdict = M.judgement(
         bool(e["termination_reason"]),
-        num(e.get("tracking_error_deg")),
+        error,
         peak_v,
         v_max,
         limit,
         num(e.get("follow_ratio")),
         bar,
     )
+    if tracking:
+        missed_error = f"tracking error over {limit:g} deg"
+    elif math.isnan(error):
+        missed_error = "optical axis off the surface at the end"
+    else:  # the wording from before the other parts were named; the limit is in the rule line
+        missed_error = f"final error {error:.2f} deg"
     words = {
         "terminated": lambda: f"terminated: {e['termination_reason']}",
-        "error": lambda: f"tracking error over {limit:g} deg",
-        "speed": lambda: f"peak speed {peak_v:.3f} m/s over v_max",
+        "error": lambda: missed_error,
+        "speed": lambda: f"peak speed {_over(peak_v, M.speed_limit_mps(v_max), 'm/s')}",
         "follow": lambda: f"did not follow the operator (follow ratio under {bar:g})",
     }
-    # a judge version 1 record has no threshold to judge its error by: that part is not said
+    # a judge version 1 scan record has no threshold to judge its error by: that part is not said
     said = [p for p in verdict.missed if p != "error" or not math.isnan(limit)]
     return ", ".join(words[part]() for part in said) or "missed the success rule"
+
+
+def _over(x: float, limit: float, unit: str) -> str:
+    """``"x unit > limit unit"`` with 3 decimals, more (up to 6) where 3 would print the two
+    alike (a peak of 0.10504 m/s over 0.105)."""
+    digits = next((d for d in range(3, 7) if f"{x:.{d}f}" != f"{limit:.{d}f}"), 6)
+    return f"{x:.{digits}f} {unit} > {limit:.{digits}f} {unit}"
 
 
 def by_surface(episodes: list[dict]) -> str:
@@ -531,8 +537,8 @@ def failures_section(name: str, r: dict) -> list[str]:
         f"successes by surface: {by_surface(eps)}"
     )
     for e in bad[:20]:
-        # a static scene's line as it was; a scanning one names each part of the rule it
-        # missed (_why), then its tracking error and follow ratio
+        # each part of the rule the episode missed (_why), then its tracking error (and a
+        # scanning one's follow ratio)
         tail = (
             f"; tracking error {fmt(num(e.get('tracking_error_deg')))} deg, follow ratio "
             f"{fmt(num(e.get('follow_ratio')))}"

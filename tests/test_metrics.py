@@ -109,6 +109,13 @@ def test_success_rule(terminated, error, speed, ok):
     assert M.is_success(terminated, error, speed, v_max_mps=0.1) is ok
 
 
+def test_the_speed_limit_the_report_prints_is_the_one_the_rule_judges():
+    limit = M.speed_limit_mps(0.1)
+    assert limit == pytest.approx(0.105)
+    assert M.judgement(False, 0.5, limit, 0.1).success
+    assert M.judgement(False, 0.5, math.nextafter(limit, 1.0), 0.1).missed == ("speed",)
+
+
 def test_summary_of_the_human_trials_matches_the_paper():
     human = load_human_trials()
     assert human.tolist() == [10.5, 6.5, 6.2, 8.4, 7.5, 8.2, 10.0, 8.2, 6.0, 8.5]

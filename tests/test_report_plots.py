@@ -138,7 +138,7 @@ def _scan_run(
         (_scan_run(0.4, 0.02, follows=False, operator=False), []),  # nothing to follow
         (_scan_run(3.0, 0.02, follows=True), ["tracking error over 2 deg"]),
         (_scan_run(0.4, 0.02, follows=False), ["did not follow the operator"]),
-        (_scan_run(0.4, 0.3, follows=True), ["peak speed 0.300 m/s over v_max"]),
+        (_scan_run(0.4, 0.3, follows=True), ["peak speed 0.300 m/s > 0.105 m/s"]),
         (_scan_run(3.0, 0.3, follows=False, termination="collision"),
          ["terminated: collision", "tracking error over 2 deg", "peak speed 0.300 m/s",
           "did not follow the operator"]),
@@ -166,3 +166,41 @@ def test_the_report_says_why_exactly_where_the_metric_judged_a_scan_episode_fail
     assert why in line and why.count(", ") == len(missed) - 1
     for part in missed:
         assert part in why
+
+
+@pytest.mark.parametrize(
+    ("error_deg", "peak_mps", "termination", "missed"),
+    [
+        (0.31, 0.02, "", []),
+        (0.31, 0.112, "", ["peak speed 0.112 m/s > 0.105 m/s"]),
+        (0.31, 0.10504, "", ["peak speed 0.10504 m/s > 0.10500 m/s"]),  # 3 decimals: alike
+        (1.04, 0.02, "", ["final error 1.04 deg"]),
+        (1.04, 0.112, "", ["final error 1.04 deg", "peak speed 0.112 m/s > 0.105 m/s"]),
+        (np.nan, 0.02, "", ["optical axis off the surface at the end"]),
+        (0.31, 0.02, "collision", ["terminated: collision"]),
+        (1.04, 0.112, "joint_limit",
+         ["terminated: joint_limit", "final error 1.04 deg", "peak speed 0.112 m/s > 0.105 m/s"]),
+    ],
+)  # fmt: skip
+def test_a_static_failure_line_names_exactly_what_the_metric_judged_it_missed(
+    error_deg, peak_mps, termination, missed
+):
+    """A static scene's episode (judged on the final error) fails on what ``judgement`` says,
+    and its report line names just that: a speed-only failure is not worded by its error."""
+    import json
+
+    r = _header("randomised")
+    trace = _scan_run(error_deg, peak_mps, follows=False, operator=False, termination=termination)
+    m = M.episode_metrics(trace, 1 / 30, r["controller"]["v_max"])  # the static judge
+    e = {"seed": 1, "surface_kind": "plane", "initial_error_deg": 30.0,
+         "termination_reason": termination, **m}  # fmt: skip
+    e = json.loads(json.dumps(R.jsonable(e)))  # as the report reads it back
+    lines = R.failures_section("randomised", {**r, "episodes": [e]})
+    assert e["success"] == (not missed)
+    if not missed:
+        assert lines == [f"- randomised: every episode succeeded ({r['success_rule']})."]
+        return
+    tracking = R.fmt(R.num(e["tracking_error_deg"]))
+    assert lines[-1] == (
+        f"  - seed 1: plane, start 30.0 deg, {', '.join(missed)}, tracking error {tracking} deg"
+    )

@@ -196,6 +196,11 @@ def follow_ratio(trace: EpisodeTrace, ctrl_dt_s: float) -> float:
     return float(np.nan_to_num(along, nan=0.0).sum() / speed.sum())  # unmeasured: no travel
 
 
+def speed_limit_mps(v_max_mps: float) -> float:
+    """The success rule's bound on the peak linear speed [m/s]: ``v_max (1 + SPEED_TOLERANCE)``."""
+    return v_max_mps * (1.0 + SPEED_TOLERANCE)
+
+
 MISSES = ("terminated", "error", "speed", "follow")  # the parts of the rule, in its order
 
 
@@ -226,7 +231,7 @@ def judgement(
     ``min_follow`` where given and not NaN). The one judgement: :func:`is_success` and the
     report's reasons (``evaluation.report``) both read it."""
     within = math.isfinite(error_deg) and error_deg <= threshold_deg
-    slow = not peak_linear_mps > v_max_mps * (1.0 + SPEED_TOLERANCE)
+    slow = not peak_linear_mps > speed_limit_mps(v_max_mps)
     followed = min_follow is None or math.isnan(follow) or follow >= min_follow
     met = (not terminated, within, slow, followed)
     return Judgement(tuple(name for name, ok in zip(MISSES, met, strict=True) if not ok))
