@@ -8,11 +8,12 @@ observation first), the env action (the 6-D camera twist in ``[-1, 1]``), the re
 termination and truncation flags, and per-step infos (``INFO_KEYS``: the true error, the sim
 clock, the camera speed, whether perception was valid). The env is the image-free one, or for a
 policy that reads the depth image the image env with the options it records (a pixels policy's
-``depth_obs_source``), as ``inspect-env eval`` builds it (``ResolvedPolicy.episode_env``); its
-observations then hold the ``depth`` image. The dataset's env spec is the registered id with the
-scenario's options and those, so ``minari.load_dataset(ID).recover_environment()`` builds the
-env the data came from. Minari stores under ``MINARI_DATASETS_PATH`` (default
-``~/.minari/datasets``; ``--dir`` sets it for one command).
+``depth_obs_source``; ``--depth-obs`` over it), as ``inspect-env eval`` builds it
+(``ResolvedPolicy.episode_env``); its observations then hold the ``depth`` image. The dataset's
+env spec is the registered id with the scenario's options and those, so
+``minari.load_dataset(ID).recover_environment()`` builds the env the data came from. Minari
+stores under ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``; ``--dir`` sets it for
+one command).
 
 Episodes are cut where the harness cuts them (the scenario's duration, or ``--duration``); the
 last step of an episode that was not terminated is marked truncated, as a ``TimeLimit`` would.
@@ -234,7 +235,7 @@ def write_teleop_dataset(session: Any, dataset_id: str, overwrite: bool = False)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from inspect_env.envs.cli_options import add_env_options
+    from inspect_env.envs.cli_options import add_depth_obs_argument, add_env_options
 
     p = argparse.ArgumentParser(
         prog="inspect-env dataset",
@@ -253,6 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="episode length [s] (default: the scenario's)",
     )  # fmt: skip
     add_env_options(p, "noise", "perception_model")
+    add_depth_obs_argument(p)
     p.add_argument("--dir", type=Path, help="datasets folder (sets MINARI_DATASETS_PATH)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing dataset id")
     return p
@@ -271,7 +273,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from inspect_env.training.policies import resolve_policy
 
         resolved = resolve_policy(args.policy)
-        image, env = resolved.episode_env(perception=args.perception)
+        image, env = resolved.episode_env(False, args.depth_obs, args.perception)
         sc = get_scenario(args.scenario)
         seeds = range(args.seed, args.seed + args.episodes)
         buffers, spec = collect(resolved.make, sc, seeds, args.noise, args.perception,

@@ -53,7 +53,11 @@ from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
 from inspect_env.envs import metrics as M
 from inspect_env.envs.calibration_file import resolve_calibration
-from inspect_env.envs.cli_options import add_env_option, add_env_options, add_part_arguments
+from inspect_env.envs.cli_options import (
+    add_depth_obs_argument,
+    add_env_options,
+    add_part_arguments,
+)
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
 from inspect_env.evaluation import report as R
@@ -223,11 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="the image-free ROI ray cast: mj_multiRay (default) or the analytic one "
         "(inspect_env.sensing.analytic_ray; faster on height fields, figures change slightly)",
     )
-    add_env_option(
-        p, "depth_obs_source", flag="--depth-obs", default=None,
-        help="the image env's depth observation: render or raycast (its pixels alone); "
-        "default: as a pixels policy's run config records it, else render",
-    )  # fmt: skip
+    add_depth_obs_argument(p)
     add_part_arguments(p)
     add_scale_out_arguments(p)
     add_stress_arguments(p)

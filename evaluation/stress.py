@@ -117,13 +117,14 @@ def sweep_spec(
     policy: str,
     image: bool = False,
     policy_env: tuple[tuple[str, Any], ...] = (),
+    depth_obs: str | None = None,
 ) -> S.SweepSpec:
     """The one-axis grid sweep of ``axis`` for ``policy`` on its env (``image``,
-    ``policy_env``: ``ResolvedPolicy.episode_env``)."""
+    ``policy_env``: ``ResolvedPolicy.episode_env``; ``depth_obs``: ``--depth-obs``)."""
     grid = f"{axis.param}={axis.low:g}:{axis.high:g}:{spec.levels}"
     return S.SweepSpec("grid", (grid,), 0, 0, axis.scenario, spec.episodes, spec.seed,
                        spec.noise, spec.duration_s, policy, spec.perception,
-                       image=image, policy_env=policy_env)  # fmt: skip
+                       image=image, policy_env=policy_env, depth_obs=depth_obs)  # fmt: skip
 
 
 def groups_of(spec: StressSpec, out: Path, depth_obs: str | None = None) -> list[S.SweepGroup]:
@@ -143,7 +144,8 @@ def groups_of(spec: StressSpec, out: Path, depth_obs: str | None = None) -> list
         settings = S.plan(sweep_spec(spec, axis, "admittance"), with_nominal=False)
         for label, policy, env in zip(labels, spec.policies, envs, strict=True):
             folder = out / label / name
-            groups.append(S.SweepGroup(sweep_spec(spec, axis, policy, *env), settings, folder))
+            group = sweep_spec(spec, axis, policy, *env, depth_obs)
+            groups.append(S.SweepGroup(group, settings, folder))
     return groups
 
 

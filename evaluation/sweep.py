@@ -5,15 +5,15 @@ Usage::
     inspect-env sweep --param theta_max_deg=10:50:5 --param s=0.55:0.95:5 \\
         [--scenario randomised] [--episodes 20] [--seed 0] [--mode grid|random] [--samples N]
         [--sample-seed 0] [--noise d405] [--duration S] [--policy admittance]
-        [--perception pipeline|surrogate] [--out DIR]
+        [--perception pipeline|surrogate] [--depth-obs render|raycast] [--out DIR]
         [--workers N] [--ray [ADDRESS]] [--retries K] [--no-plots] [--list]
 
 Every setting runs the same episodes: seeds ``BASE + i`` of one scenario, so settings differ
 only by what is swept. The env is the image-free one, or for a policy that reads the depth image
-the image env with the options it records (a pixels policy's ``depth_obs_source``), as
-``inspect-env eval`` builds it (``ResolvedPolicy.episode_env``). The scenario's own setting
-("nominal": for randomised, the paper's theta_max 20 deg with our s = 0.75) is always run too
-and marked, unless the sweep contains it.
+the image env with the options it records (a pixels policy's ``depth_obs_source``;
+``--depth-obs`` over it), as ``inspect-env eval`` builds it (``ResolvedPolicy.episode_env``).
+The scenario's own setting ("nominal": for randomised, the paper's theta_max 20 deg with our
+s = 0.75) is always run too and marked, unless the sweep contains it.
 
 Outputs in ``--out`` (default ``results/sweep-<timestamp>/``): ``sweep.json`` (the sweep as
 asked and its settings), ``episodes.jsonl`` (one line per finished episode: setting, seed,
@@ -50,7 +50,7 @@ import numpy as np
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs import metrics as M
 from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
-from inspect_env.envs.cli_options import add_part_arguments
+from inspect_env.envs.cli_options import add_depth_obs_argument, add_part_arguments
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
 from inspect_env.evaluation.sweep_store import Appender, open_store
@@ -96,6 +96,9 @@ class SweepSpec:
     # reads the depth image, with the options it records (a pixels policy's depth_obs_source)
     image: bool = False
     policy_env: tuple[tuple[str, Any], ...] = ()
+    # --depth-obs as given (None: not given): on the image env it replaces the policy's own
+    # depth_obs_source, and policy_env holds the result
+    depth_obs: str | None = None
 
 
 def settings_of(spec: SweepSpec) -> list[dict[str, Any]]:
@@ -409,6 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
         "optimistic stand-in (surrogate)",
     )  # fmt: skip
     add_env_options(p, "calibration")
+    add_depth_obs_argument(p)
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="also: resume DIR")
     p.add_argument("--no-plots", action="store_true")
     p.add_argument("--list", action="store_true", help="print the parameters and exit")
@@ -431,13 +435,14 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
     cal = calibration_record(resolve_calibration(args.calibration))
-    image, policy_env = resolve_policy(args.policy).episode_env(perception=args.perception)
+    policy = resolve_policy(args.policy)
+    image, policy_env = policy.episode_env(False, args.depth_obs, args.perception)
     return SweepSpec(args.mode, tuple(args.param), args.samples if args.mode == "random" else 0,
                      args.sample_seed if args.mode == "random" else 0, args.scenario,
                      args.episodes, args.seed, args.noise, args.duration, args.policy,
                      args.perception, part.get("part", ()), part.get("part_units", "m"),
                      float(args.part_scale), cal and cal["path"],
-                     cal and cal["sha256"], image, policy_env)  # fmt: skip
+                     cal and cal["sha256"], image, policy_env, args.depth_obs)  # fmt: skip
 
 
 def finish(out: Path, spec: SweepSpec, settings: list[dict], done: dict, plots: bool) -> str:

@@ -230,6 +230,7 @@ def test_stress_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp
     args = harness.build_parser().parse_args(rendered)
     (group,) = stress.groups_of(stress.spec_of(args, rendered), out, args.depth_obs)
     assert _job_env(S.job_of(group.spec, {}))["depth_obs_source"] == "render"
+    assert group.spec.depth_obs == "render"  # its sweep.json records the flag as sweep's does
 
 
 def test_sweep_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_path, capsys):
@@ -244,6 +245,38 @@ def test_sweep_runs_a_trained_zip_on_the_observation_its_json_records(tiny, tmp_
     assert _job_env(S.job_of(spec, {"servo_gain": 0.9})) == RECORDED
     assert S.main([*argv[:-1], str(tmp_path / "sw2"), "--perception", "surrogate"]) == 2
     assert "--perception surrogate makes no depth image" in capsys.readouterr().err
+
+
+def test_sweep_depth_obs_reaches_the_env_and_sweep_json(tiny, tmp_path, capsys):
+    """``sweep --depth-obs render`` (eval's flag, one declaration) runs a ray-cast zip on the
+    rendered image, records the flag and the env in sweep.json, and a resume needs it again."""
+    from inspect_env.evaluation import sweep as S
+
+    out = tmp_path / "sw"
+    argv = ["--param", "servo_gain=1.1", "--policy", str(tiny), "--episodes", "1",
+            "--duration", "0.1", "--workers", "1", "--no-plots", "--out", str(out),
+            "--depth-obs", "render"]  # fmt: skip
+    spec = S._spec(S.build_parser().parse_args(argv))
+    rendered = {**RAYCAST, "depth_obs_source": "render"}
+    assert spec.depth_obs == "render" and spec.image and dict(spec.policy_env) == rendered
+    assert _job_env(S.job_of(spec, {"servo_gain": 1.1})) == {"image": True, **rendered}
+    assert S.main(argv) == 0, capsys.readouterr().err
+    stored = json.loads((out / "sweep.json").read_text())["spec"]
+    assert stored["depth_obs"] == "render" and dict(stored["policy_env"]) == rendered
+    assert S.main(argv[:-2]) == 2  # the same folder without the flag: another sweep
+    assert "differs in: policy_env, depth_obs" in capsys.readouterr().err
+
+
+def test_dataset_depth_obs_reaches_the_env_it_records(tiny, tmp_path, monkeypatch):
+    minari = pytest.importorskip("minari")
+    from inspect_env.cli import main as cli
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path))
+    argv = ["dataset", "--id", "inspect/test-rendered-v0", "--policy", str(tiny), "--episodes",
+            "1", "--duration", "0.1", "--depth-obs", "render"]  # fmt: skip
+    assert cli(argv) == 0
+    spec = minari.load_dataset("inspect/test-rendered-v0").spec.env_spec
+    assert spec.kwargs["include_depth"] and spec.kwargs["depth_obs_source"] == "render"
 
 
 def test_dataset_records_a_trained_zip_on_the_observation_its_json_records(

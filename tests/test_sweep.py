@@ -219,8 +219,9 @@ def test_a_sweep_killed_by_sigkill_resumes_to_the_same_episodes(whole, tmp_path)
 
 
 def test_a_sweep_written_before_a_field_existed_resumes_at_its_default(tmp_path):
-    """sweep.json from before ``image`` and ``policy_env`` (the env a policy records) were
-    added: the same sweep where they are at their defaults, another one where they are not."""
+    """sweep.json from before ``image``, ``policy_env`` (the env a policy records) and
+    ``depth_obs`` (``--depth-obs``) were added: the same sweep where they are at their
+    defaults, another one where they are not."""
     from dataclasses import replace
 
     from inspect_env.evaluation.sweep_store import open_store
@@ -230,12 +231,14 @@ def test_a_sweep_written_before_a_field_existed_resumes_at_its_default(tmp_path)
     open_store(tmp_path, spec, settings)
     meta = tmp_path / "sweep.json"
     old = json.loads(meta.read_text())
-    for key in ("image", "policy_env"):
+    for key in ("image", "policy_env", "depth_obs"):
         del old["spec"][key]
     meta.write_text(json.dumps(old))
     assert open_store(tmp_path, spec, settings) == {}
     pixels = replace(spec, image=True, policy_env=(("depth_obs_source", "raycast"),))
     with pytest.raises(ConfigError, match="differs in: image, policy_env"):
         open_store(tmp_path, pixels, settings)
+    with pytest.raises(ConfigError, match="differs in: depth_obs"):
+        open_store(tmp_path, replace(spec, depth_obs="render"), settings)
     with pytest.raises(ConfigError, match="differs in: params"):
         open_store(tmp_path, replace(spec, params=("s=0.7",)), settings)

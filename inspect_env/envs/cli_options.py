@@ -113,6 +113,18 @@ def env_overrides(args: argparse.Namespace, *names: str) -> dict[str, Any]:
     return out
 
 
+def add_depth_obs_argument(p: argparse.ArgumentParser) -> None:
+    """``--depth-obs {render,raycast}`` (env option ``depth_obs_source``, ``args.depth_obs``;
+    None where not given): the depth observation of a policy on the image env, over the one a
+    pixels policy's run config records (``ResolvedPolicy.episode_env``). The one declaration
+    ``inspect-env eval`` (and ``eval --stress``), ``sweep`` and ``dataset`` share."""
+    add_env_option(
+        p, "depth_obs_source", flag="--depth-obs", default=None,
+        help="the image env's depth observation: render or raycast (its pixels alone); "
+        "default: as a pixels policy's run config records it, else render",
+    )  # fmt: skip
+
+
 def add_part_arguments(p: argparse.ArgumentParser) -> None:
     """The three part flags (env options ``part``, ``part_units``, ``part_scale``: their help,
     choices and ranges are ``EnvConfig``'s declarations, ``add_env_option``)."""
