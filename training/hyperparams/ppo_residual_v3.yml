@@ -3,8 +3,8 @@
 # * perception_model: pipeline (was surrogate): the training envs measure the normal as the
 #   held-out evaluations do (the ROI ray cast, the D405 error model, the estimator), so the
 #   residual learns on the estimator's own errors (a wavy surface's plane-fit bias, a
-#   tessellated part's facets), which the surrogate leaves out by design. 51 200 steps take
-#   5-7 min on one core (the vector env steps 150-300 a second with the pipeline).
+#   tessellated part's facets), which the surrogate leaves out by design. 51 200 steps took
+#   5-14 min of wall time on the shared 2-core machine.
 # * residual hold_deg: 0.5 (new, ResidualConfig): the residual is off while the perceived error
 #   is at or under 0.5 deg and fades in linearly up to fade_deg (2 deg), so the paper's law alone
 #   holds the final alignment. With the linear fade alone the residual's gain near alignment is
