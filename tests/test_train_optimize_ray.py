@@ -2,20 +2,25 @@
 tasks on a loopback head (``ray start --head`` on this machine, one CPU, its own temp dir,
 process group and token, as tests/test_ray_cluster.py starts it). Each trial's files come back
 under --out, and its file trained here, as any hyperparameter file is, gives the Ray trial's
-model bit for bit (SB3 on CPU, one torch thread). Slow (Ray start-up); skipped without Ray."""
+model bit for bit (SB3 on CPU, one torch thread). The search runs as the command, in a process
+of its own: a process that has joined a cluster with a token keeps Ray's token mode for its
+life, and the real-time tests after this one start private Ray instances in this process. Slow
+(Ray start-up); skipped without Ray."""
 
 from __future__ import annotations
 
 import csv
 import json
+import os
 import secrets
+import subprocess
 import tempfile
 from pathlib import Path
 
 import pytest
 import torch
 import yaml
-from test_ray_cluster import _free_port, _node, _stop, _wait_for_cpus
+from test_ray_cluster import CLI, _free_port, _node, _stop, _wait_for_cpus
 
 from inspect_env.training import train, train_zoo
 
@@ -60,12 +65,15 @@ def _eval_rows(path: Path) -> list[dict[str, str]]:
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(path.open())]
 
 
-def test_trials_as_ray_tasks_are_their_files_trained_here(head, tmp_path, capsys):
+def test_trials_as_ray_tasks_are_their_files_trained_here(head, tmp_path):
     out = tmp_path / "search"
     argv = ["--config", str(CONFIG), "--seed", "3", "--timesteps", "128", "--n-envs", "2",
             *EVAL, "--out", str(out), "--optimize", "--n-trials", "2", "--ray", head]  # fmt: skip
-    assert train.main(argv) == 0
-    text = capsys.readouterr().out
+    env = {**os.environ, "MUJOCO_GL": "egl", "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([str(CLI), "train", *argv], env=env, capture_output=True, text=True,
+                          timeout=600)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    text = done.stdout
     assert f"2 trials as Ray tasks on {head}, 1 at a time" in text and "best: trial" in text
     rows = list(csv.DictReader((out / "trials.csv").open()))
     assert [r["state"] for r in rows] == ["COMPLETE", "COMPLETE"]
