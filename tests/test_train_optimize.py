@@ -5,6 +5,7 @@ tasks: tests/test_train_optimize_ray.py."""
 from __future__ import annotations
 
 import csv
+import importlib.util
 import socket
 import subprocess
 import sys
@@ -17,7 +18,8 @@ import yaml
 from inspect_env.training import optimize, train, train_zoo, zoo
 
 pytest.importorskip("optuna")
-pytest.importorskip("rl_zoo3")
+if importlib.util.find_spec("rl_zoo3") is None:  # found, not imported: importing it patches
+    pytest.skip("rl_zoo3 is in the [rl] extra", allow_module_level=True)  # gymnasium (below)
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "training" / "hyperparams" / "ppo_residual.yml"
@@ -131,3 +133,23 @@ def test_a_trial_file_reads_back_as_sampled():
     assert yaml.safe_load(text) == {"InspectSurfaceLite-v1": entry}
     for key in ("gamma", "learning_rate", "n_steps", "batch_size", "n_epochs"):
         assert entry[key] == sampled[key]
+
+
+def test_the_search_leaves_gymnasiums_time_limit_as_it_was():
+    """Importing rl_zoo3 replaces gymnasium's TimeLimit process-wide (rl_zoo3.gym_patches);
+    the search puts it back, or every env made after a search in the same process (the
+    batched env's comparison with gym.make in tests/test_vector_env.py) would differ."""
+    import gymnasium
+    import gymnasium.envs.registration
+
+    from inspect_env.training import optimize
+
+    before = gymnasium.wrappers.TimeLimit
+    assert before.__name__ == "TimeLimit"  # gymnasium's own (nothing patched it before)
+    optimize.import_optuna()
+    assert gymnasium.wrappers.TimeLimit is before
+    assert getattr(gymnasium.envs.registration, "TimeLimit", before) is before
+    assert gymnasium.wrappers.common.TimeLimit is before
+    import rl_zoo3.gym_patches  # imported, and its class is not the one in use
+
+    assert rl_zoo3.gym_patches.PatchedTimeLimit is not before

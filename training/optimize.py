@@ -134,10 +134,44 @@ def check(args: argparse.Namespace) -> None:
         args.study_name = f"{args.config.stem}-{args.env}"
 
 
+def _timelimit_homes() -> list[Any]:
+    """The modules that hold gymnasium's ``TimeLimit`` (rl_zoo3's gym_patches replaces it in
+    each of them)."""
+    import gymnasium
+    import gymnasium.envs.registration
+
+    homes = [gymnasium.wrappers, gymnasium.envs.registration]
+    for name in ("common", "time_limit"):
+        module = getattr(gymnasium.wrappers, name, None)
+        if module is not None:
+            homes.append(module)
+    return homes
+
+
+def import_rl_zoo3_samplers() -> Any:
+    """``rl_zoo3.hyperparams_opt``, with gymnasium as it was. Importing rl_zoo3 replaces
+    gymnasium's ``TimeLimit`` for the whole process (``rl_zoo3.gym_patches``: a subclass that adds
+    ``info["TimeLimit.truncated"]``), which would change every env made afterwards in this
+    process (the batched env's infos no longer matched gym.make's); each module gets back what
+    it held before (nothing, where it held no ``TimeLimit``)."""
+    homes = _timelimit_homes()
+    held = [getattr(h, "TimeLimit", None) for h in homes]
+    try:
+        from rl_zoo3 import hyperparams_opt
+    finally:
+        for home, cls in zip(homes, held, strict=True):
+            if cls is not None:
+                home.TimeLimit = cls
+            elif hasattr(home, "TimeLimit"):
+                delattr(home, "TimeLimit")
+    return hyperparams_opt
+
+
 def import_optuna() -> Any:
     try:
         import optuna
-        import rl_zoo3.hyperparams_opt  # noqa: F401 - the samplers
+
+        import_rl_zoo3_samplers()
     except ImportError as exc:
         raise ConfigError(
             f"--optimize needs {exc.name}, which is not installed: {INSTALL_HINT}"
@@ -265,8 +299,7 @@ def expression(value: Any) -> str:
 
 def sample(trial: Any, algo: str, hp: dict[str, Any], n_actions: int) -> dict[str, Any]:
     """rl-zoo3's sampled hyperparameters for ``algo`` (algorithm arguments, ``policy_kwargs``)."""
-    from rl_zoo3 import hyperparams_opt as opt
-
+    opt = import_rl_zoo3_samplers()
     n_envs = int(hp.get("n_envs", 1))
     if algo == "ppo":
         return opt.sample_ppo_params(trial, n_actions, n_envs, {})
