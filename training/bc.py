@@ -66,43 +66,70 @@ def pairs(episodes: Sequence[Any], io: PolicyIOConfig = BC_IO) -> tuple[np.ndarr
     return np.asarray(xs, np.float32), np.asarray(ys, np.float32)
 
 
+def _take(x: Any, idx: Any) -> Any:
+    """Rows ``idx`` of an input batch: an array, or a dict of arrays (a Dict observation)."""
+    return {k: v[idx] for k, v in x.items()} if isinstance(x, dict) else x[idx]
+
+
+def _size(x: Any) -> int:
+    return len(next(iter(x.values()))) if isinstance(x, dict) else len(x)
+
+
+def to_tensor(x: Any) -> Any:
+    import torch
+
+    return (
+        {k: torch.as_tensor(v) for k, v in x.items()} if isinstance(x, dict) else torch.as_tensor(x)
+    )
+
+
+def action_mse(policy: Any, x: Any, y: Any, batch: int = 1024) -> float:
+    """Mean squared error of ``policy``'s mean action on inputs ``x`` (tensors) to labels ``y``
+    (nan with no rows), in batches of ``batch`` rows."""
+    import torch
+
+    n, total = _size(x), 0.0
+    with torch.no_grad():
+        for i in range(0, n, batch):
+            idx = slice(i, i + batch)
+            mean = policy.get_distribution(_take(x, idx)).distribution.mean
+            total += float(((mean - y[idx]) ** 2).sum())
+    return total / (n * y.shape[1]) if n else float("nan")
+
+
 def fit(
     model: Any,
-    train: tuple[np.ndarray, np.ndarray],
-    val: tuple[np.ndarray, np.ndarray],
+    train: tuple[Any, np.ndarray],
+    val: tuple[Any, np.ndarray],
     epochs: int,
     batch: int,
     lr: float,
     seed: int,
 ) -> list[tuple[int, float, float]]:
-    """Fit the PPO policy's action mean to the labels: ``(epoch, train mse, val mse)`` rows."""
+    """Fit the PPO policy's action mean to the labels: ``(epoch, train mse, val mse)`` rows.
+    The inputs are arrays, or dicts of arrays for a Dict observation (mode pixels)."""
     import torch
 
     torch.manual_seed(seed)
     policy = model.policy
     opt = torch.optim.Adam(policy.parameters(), lr=lr)
-    x, y = (torch.as_tensor(a) for a in train)
-    xv, yv = (torch.as_tensor(a) for a in val)
+    (x, y), (xv, yv) = ((to_tensor(a), torch.as_tensor(b)) for a, b in (train, val))
     rng = np.random.default_rng(seed)
-
-    def mse(xb: Any, yb: Any) -> Any:
-        return ((policy.get_distribution(xb).distribution.mean - yb) ** 2).mean()
-
     rows = []
     for epoch in range(1, epochs + 1):
         policy.train()
-        order = torch.as_tensor(rng.permutation(len(x)))
+        order = torch.as_tensor(rng.permutation(_size(x)))
         total = 0.0
-        for i in range(0, len(x), batch):
+        for i in range(0, _size(x), batch):
             idx = order[i : i + batch]
-            loss = mse(x[idx], y[idx])
+            mean = policy.get_distribution(_take(x, idx)).distribution.mean
+            loss = ((mean - y[idx]) ** 2).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
             total += loss.item() * len(idx)
         policy.eval()
-        with torch.no_grad():
-            rows.append((epoch, total / len(x), float(mse(xv, yv)) if len(xv) else float("nan")))
+        rows.append((epoch, total / _size(x), action_mse(policy, xv, yv)))
     return rows
 
 

@@ -216,6 +216,17 @@ def build_parser() -> argparse.ArgumentParser:
         "each seed's files come back and are written under --out here, as a local run writes "
         "them; needs pip install 'inspect-env[ray]'",
     )
+    add(
+        "--dagger-rounds",
+        type=int,
+        default=0,
+        help="pixels files only: before PPO, warm-start the actor by DAgger from the admittance "
+        "law on the ground truth, this many rounds (0: none; inspect_env.training.dagger)",
+    )
+    add("--dagger-episodes", type=int, default=10, help="episodes per DAgger round")
+    add("--dagger-epochs", type=int, default=5, help="fitting passes per DAgger round")
+    add("--dagger-lr", type=float, default=1e-3, help="DAgger's Adam learning rate")
+    add("--dagger-noise", type=float, default=0.1, help="action noise of DAgger's rollouts")
     optimize.add_options(p)
     add("--out", type=Path, default=Path("runs/zoo"), help="output folder")
     add("--name", default="policy", help="file name of the saved models, without .zip")
@@ -286,6 +297,13 @@ def parse_args(argv: list[str]) -> tuple[argparse.Namespace, dict[str, Any]]:
         hp["n_envs"] = args.n_envs
     if int(hp["n_timesteps"]) < 1 or int(hp.get("n_envs", 1)) < 1:
         raise ConfigError("n_timesteps and n_envs must be >= 1")
+    if args.dagger_rounds and (io_config(hp).mode != "pixels" or args.algo != "ppo"):
+        raise ConfigError("--dagger-rounds warm-starts a PPO pixels file (PolicyIO mode pixels)")
+    if min(args.dagger_rounds, args.dagger_episodes - 1, args.dagger_epochs - 1) < 0 or not (
+        math.isfinite(args.dagger_lr) and args.dagger_lr > 0 and args.dagger_noise >= 0
+    ):
+        raise ConfigError("--dagger-rounds >= 0, --dagger-episodes and --dagger-epochs >= 1, "
+                          "--dagger-lr > 0 and --dagger-noise >= 0")  # fmt: skip
     if args.max_wall_s is not None and not (math.isfinite(args.max_wall_s) and args.max_wall_s > 0):
         raise ConfigError(f"--max-wall-s must be a number of seconds > 0, got {args.max_wall_s}")
     args.timesteps_asked = int(hp["n_timesteps"])
@@ -331,15 +349,21 @@ def _calibrate(args: argparse.Namespace, hp: dict[str, Any]) -> None:
         hp["env_kwargs"] = {**env_kwargs, "calibration": args.calibration}
 
 
-def make_env_fn(args: argparse.Namespace, hp: dict[str, Any], seed: int, rank: int):
+def make_env_fn(args: argparse.Namespace, hp: dict[str, Any], seed: int, rank: int,
+                dagger: bool = False):  # fmt: skip
+    """Env ``rank``'s maker; ``dagger``: one env of seeds from ``seed``, its raw steps kept
+    under the wrappers for the teacher (``dagger.RawStep``) in place of ``Monitor``."""
+
     def make() -> gym.Env:
         from stable_baselines3.common.monitor import Monitor
 
+        from inspect_env.training.dagger import RawStep
         from inspect_env.training.train import SeededResets
 
         env = gym.make(args.env, **dict(hp.get("env_kwargs") or {}))
-        env = SeededResets(env, seed, rank, int(hp.get("n_envs", 1)), args.eval_seed)
-        env = Monitor(env)
+        n = 1 if dagger else int(hp.get("n_envs", 1))
+        env = SeededResets(env, seed, rank, n, args.eval_seed)
+        env = RawStep(env) if dagger else Monitor(env)
         for cls, kwargs in zoo.wrappers(hp):
             env = cls(env, **kwargs)
         return env
@@ -465,6 +489,17 @@ def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> 
     t0 = time.time()
     try:
         model = build_model(args, hp, venv, seed)
+        if args.dagger_rounds:
+            from inspect_env.training import dagger
+
+            def make(base: int) -> gym.Env:
+                return make_env_fn(args, hp, base, 0, dagger=True)()
+
+            run_config["dagger"] = dagger.warm_start(model, make, io_config(hp), args, seed, out)
+            imitation = out / "dagger.zip"  # the imitation policy alone, before PPO
+            model.save(imitation)
+            write_json(run_config_path(imitation), {**run_config, "timesteps_trained": 0})
+            embed_run_config(imitation, json.loads(run_config_path(imitation).read_text()))
         evaluate = evaluator(args, hp, run_config)
         harness = HarnessFromZero(steps, args.eval_every, out, run_config, evaluate)
         extra = [cls(**kwargs) for cls, kwargs in zoo.callbacks(hp)]  # the file's, first
