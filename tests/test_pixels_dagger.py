@@ -26,11 +26,13 @@ def _env(seed: int):
     return train_zoo.make_env_fn(args, hp, seed, 0, dagger=True)(), train_zoo.io_config(hp), hp
 
 
-def test_the_teacher_labels_align_the_camera_through_the_pixels_action():
+@pytest.mark.parametrize("law", [True, False], ids=["law", "proportional"])
+def test_the_teacher_labels_align_the_camera_through_the_pixels_action(law):
     env, io, _ = _env(5001)
-    teacher = dagger.AdmittancePolicy.for_env(env)
+    teacher = dagger.AdmittancePolicy.for_env(env) if law else None
     env.reset()
-    teacher.reset()
+    if law:
+        teacher.reset()
     start = env.env.info["error_deg"]
     for _ in range(240):  # 8 s
         label = dagger.teacher_label(teacher, env.env.obs, env.env.info, io)
@@ -38,7 +40,20 @@ def test_the_teacher_labels_align_the_camera_through_the_pixels_action():
         _, _, terminated, _, info = env.step(label)
         assert not terminated
     env.close()
-    assert start > 5 and info["error_deg"] < 0.25  # 35.8 deg to 0.14 in 8 s
+    assert start > 5 and info["error_deg"] < 0.25  # 35.8 deg to 0.14 (law) in 8 s
+
+
+def test_the_proportional_label_is_the_error_over_its_time_constant():
+    io = train_zoo.io_config(train_zoo.parse_args(CONFIG)[1])
+    e = np.radians(2.0)  # 2 deg about the camera's y axis: the normal tilted in x
+    info = {"n_true_cam": np.array([-np.sin(e), 0.0, -np.cos(e)]), "in_view": True}
+    obs = {"prev_action": np.zeros(6, np.float32)}
+    label = dagger.teacher_label(None, obs, info, io)
+    np.testing.assert_allclose(label, [0.0, e / (dagger.TAU_S * io.w_max_radps)], rtol=1e-6)
+    far = {"n_true_cam": np.array([-1.0, 0.0, -1.0]), "in_view": True}  # 45 deg: clipped
+    np.testing.assert_array_equal(dagger.teacher_label(None, obs, far, io), [0.0, 1.0])
+    lost = {"n_true_cam": np.full(3, np.nan), "in_view": False}
+    np.testing.assert_array_equal(dagger.teacher_label(None, obs, lost, io), [0.0, 0.0])
 
 
 def test_the_pairs_hold_the_observation_ppo_sees(tmp_path):
@@ -70,6 +85,7 @@ def test_a_tiny_dagger_run_writes_an_imitation_zip_eval_loads(tmp_path, capsys):
     assert float(rows[0]["mse_after"]) < float(rows[0]["mse_before"])  # the fit learnt
     cfg = json.loads((seed / "dagger.json").read_text())
     assert cfg["timesteps_trained"] == 0 and cfg["dagger"]["seeds"] == "5003 .. 5004"
+    assert cfg["wall_time_s"] >= cfg["dagger"]["wall_time_s"] > 0
     assert json.loads((seed / "policy.json").read_text())["dagger"] == cfg["dagger"]
     loaded = load_model(seed / "dagger.zip")
     assert loaded.io.mode == "pixels" and loaded.needs_image

@@ -40,6 +40,7 @@ from inspect_env.training.bc import action_mse, fit, label_of, to_tensor
 from inspect_env.training.policy_io import PolicyIOConfig
 
 SEED_OFFSET = 5_000  # DAgger's episodes: seeds from --seed + this (PPO's start at --seed)
+TAU_S = 1.0  # the proportional teacher's time constant [s]
 FIELDS = ("round", "episodes", "pairs", "mse_before", "mse_after", "collect_s", "fit_s")
 
 
@@ -63,8 +64,12 @@ def truth_observation(obs: dict[str, np.ndarray], info: dict[str, Any]) -> dict[
     return {**obs, "error_cam": error, "perception_valid": np.array([float(valid)])}
 
 
-def teacher_label(teacher: AdmittancePolicy, obs: dict, info: dict, io: PolicyIOConfig):
-    """The policy action (2,) in [-1, 1] the law commands next from the executed tilt."""
+def teacher_label(teacher: AdmittancePolicy | None, obs: dict, info: dict, io: PolicyIOConfig):
+    """The policy action (2,) in [-1, 1] the law commands next from the executed tilt; with no
+    law (``--dagger-teacher proportional``) the tilt rate ``e / TAU_S`` about the pivot."""
+    if teacher is None:
+        error = truth_observation(obs, info)["error_cam"][:2]
+        return np.clip(error / (TAU_S * io.w_max_radps), -1.0, 1.0).astype(np.float32)
     executed = np.asarray(obs["prev_action"], dtype=float).reshape(6)[3:6]
     teacher.controller._w = tuple(float(w) for w in executed * ACTION_ANGULAR_SCALE_RADPS)
     env_action = teacher.act(truth_observation(obs, info))
@@ -72,16 +77,18 @@ def teacher_label(teacher: AdmittancePolicy, obs: dict, info: dict, io: PolicyIO
 
 
 def collect(model: Any, env: gym.Env, raw: RawStep, io: PolicyIOConfig, episodes: int,
-            steps: int, student: bool, rng: np.random.Generator, noise: float):  # fmt: skip
+            steps: int, student: bool, rng: np.random.Generator, noise: float,
+            teacher: str = "law"):  # fmt: skip
     """``(pixels observations, labels)`` of ``episodes`` episodes of ``steps`` steps."""
-    teacher = AdmittancePolicy.for_env(env)
+    law = AdmittancePolicy.for_env(env) if teacher == "law" else None
     xs: list[dict] = []
     ys = []
     for _ in range(episodes):
         obs, _ = env.reset()
-        teacher.reset()
+        if law is not None:
+            law.reset()
         for _ in range(steps):
-            label = teacher_label(teacher, raw.obs, raw.info, io)
+            label = teacher_label(law, raw.obs, raw.info, io)
             xs.append(obs)
             ys.append(label)
             a = model.predict(obs, deterministic=True)[0] if student else label
@@ -131,7 +138,7 @@ def warm_start(model: Any, make_env: Any, io: PolicyIOConfig, args: argparse.Nam
         for r in range(args.dagger_rounds):
             t0 = time.monotonic()
             new = collect(model, env, raw, io, args.dagger_episodes, steps, r > 0, rng,
-                          args.dagger_noise)  # fmt: skip
+                          args.dagger_noise, args.dagger_teacher)  # fmt: skip
             t1 = time.monotonic()
             if data is None:
                 data = new
@@ -149,7 +156,7 @@ def warm_start(model: Any, make_env: Any, io: PolicyIOConfig, args: argparse.Nam
     with (out / "dagger.csv").open("w", newline="") as f:
         csv.writer(f).writerows([FIELDS, *rows])
     return {
-        "teacher": "admittance law (nominal) on the ground-truth normal",
+        "teacher": f"{args.dagger_teacher} on the ground-truth normal",
         "rounds": args.dagger_rounds,
         "episodes_per_round": args.dagger_episodes,
         "epochs_per_round": args.dagger_epochs,

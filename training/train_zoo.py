@@ -223,6 +223,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="pixels files only: before PPO, warm-start the actor by DAgger from the admittance "
         "law on the ground truth, this many rounds (0: none; inspect_env.training.dagger)",
     )
+    add(
+        "--dagger-teacher",
+        choices=("law", "proportional"),
+        default="law",
+        help="DAgger's teacher, on the ground truth: the admittance law, or the tilt rate "
+        "e / 1 s about the pivot",
+    )
     add("--dagger-episodes", type=int, default=10, help="episodes per DAgger round")
     add("--dagger-epochs", type=int, default=5, help="fitting passes per DAgger round")
     add("--dagger-lr", type=float, default=1e-3, help="DAgger's Adam learning rate")
@@ -498,7 +505,8 @@ def train_one(args, hp, raw_hp, argv, seed: int, baseline: dict[str, float]) -> 
             run_config["dagger"] = dagger.warm_start(model, make, io_config(hp), args, seed, out)
             imitation = out / "dagger.zip"  # the imitation policy alone, before PPO
             model.save(imitation)
-            write_json(run_config_path(imitation), {**run_config, "timesteps_trained": 0})
+            done = {"timesteps_trained": 0, "wall_time_s": time.time() - t0}
+            write_json(run_config_path(imitation), {**run_config, **done})
             embed_run_config(imitation, json.loads(run_config_path(imitation).read_text()))
         evaluate = evaluator(args, hp, run_config)
         harness = HarnessFromZero(steps, args.eval_every, out, run_config, evaluate)
