@@ -8,7 +8,8 @@ function of the geometry the image shows and not of the estimator's noise and on
 latency. Before each label the law's tilt state is set to the executed tilt (the env's
 ``prev_action``), so the label is the law's next command from where the camera is, whoever
 drove it there. Its env action becomes the policy's action by ``bc.label_of`` (the twist about
-the pivot over ``w_max``; the tilt ``(w_x, w_y)`` of it).
+the pivot over ``w_max``; the tilt ``(w_x, w_y)`` of it). ``--dagger-teacher proportional``
+labels the stateless tilt rate ``e / TAU_S`` about the pivot instead, on the same ground truth.
 
 Round 0 rolls out the teacher, round ``r > 0`` the deterministic student (each with
 N(0, ``--dagger-noise``) added to the policy action executed), ``--dagger-episodes`` each,
