@@ -23,11 +23,10 @@ turns it off (``g = 1``).
 Hold zone (``hold_deg`` > 0, off by default): ``g = 0`` while ``|e| <= hold_deg``, rising
 linearly to 1 at ``fade_deg`` (``g = clip((|e| - hold_deg) / (fade_deg - hold_deg), 0, 1)``;
 with ``fade_deg = 0`` a step, 1 above ``hold_deg``). The linear fade alone leaves the residual's
-gain near alignment ``scale * r / fade_deg``, several times the law's own (a residual of 0.3 of
-the action range against the law's 0.48 rad/s per rad), so a learnt residual that does not
-vanish at ``e = 0`` sets the final pose; inside the hold zone the law alone acts, and the final
-error is the law's (issue 23: a duck episode held 0.9 deg by a residual ended at 0.34 deg with
-the law).
+gain near alignment ``scale * r / fade_deg``, larger than the law's own, so a learnt residual
+that does not vanish at ``e = 0`` can set the final pose; inside the hold zone the law alone
+acts and holds the perceived error at zero wherever the residual left the camera (measured:
+docs/rl.md, "Trained on the real perception, with a hold zone").
 
 Observation: the env's Dict restricted to ``ResidualConfig.keys`` plus ``base_action`` (6,) in
 [-1, 1], the base controller's action for that observation. The base controller is reset with
