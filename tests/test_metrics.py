@@ -106,7 +106,7 @@ def test_peak_saturated_time_and_tracking_error():
     ],
 )
 def test_success_rule(terminated, error, speed, ok):
-    assert M.is_success(terminated, error, speed, v_max_mps=0.1) is ok
+    assert M.judgement(terminated, error, speed, v_max_mps=0.1).success is ok
 
 
 def test_the_speed_limit_the_report_prints_is_the_one_the_rule_judges():
@@ -281,11 +281,11 @@ def test_the_following_bar_edge(scenario):
     bar = get_scenario(scenario).min_follow_ratio
     assert _scan_metrics(_operator_scan(share=bar + 0.01), scenario)["success"]
     assert not _scan_metrics(_operator_scan(share=bar - 0.01), scenario)["success"]
-    assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.5, min_follow=0.5)
-    assert not M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.4999, min_follow=0.5)
+    assert M.judgement(False, 0.5, 0.05, 0.1, 2.0, follow=0.5, min_follow=0.5).success
+    assert not M.judgement(False, 0.5, 0.05, 0.1, 2.0, follow=0.4999, min_follow=0.5).success
     # not judged: no bar, or nothing to follow (NaN)
-    assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=0.0, min_follow=None)
-    assert M.is_success(False, 0.5, 0.05, 0.1, 2.0, follow=math.nan, min_follow=0.5)
+    assert M.judgement(False, 0.5, 0.05, 0.1, 2.0, follow=0.0, min_follow=None).success
+    assert M.judgement(False, 0.5, 0.05, 0.1, 2.0, follow=math.nan, min_follow=0.5).success
 
 
 def test_static_scenes_have_no_following_condition_and_no_follow_record():

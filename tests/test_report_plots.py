@@ -3,6 +3,8 @@ histogram bars with edges, learning curves that claim no mean or band for one se
 
 from __future__ import annotations
 
+import json
+
 import matplotlib
 
 matplotlib.use("Agg")
@@ -131,6 +133,13 @@ def _scan_run(
     )  # fmt: skip
 
 
+def _read_back(metrics: dict, surface: str, start_deg: float, termination: str) -> dict:
+    """Episode 1's results.json record of these metrics, as the report reads it back."""
+    e = {"seed": 1, "surface_kind": surface, "initial_error_deg": start_deg,
+         "termination_reason": termination, **metrics}  # fmt: skip
+    return json.loads(json.dumps(R.jsonable(e)))
+
+
 @pytest.mark.parametrize(
     ("trace", "missed"),
     [
@@ -148,14 +157,10 @@ def test_the_report_says_why_exactly_where_the_metric_judged_a_scan_episode_fail
     """The episode's success (``metrics.episode_metrics``) and the report's reason (from its
     results.json record) come from one judgement: a failure names each part it missed, a
     success has no failure line."""
-    import json
-
     r = _header("scan")
     m = M.episode_metrics(trace, 1 / 30, r["controller"]["v_max"], "tracking",
                           r["success_error_deg"], r["min_follow_ratio"])  # fmt: skip
-    e = {"seed": 1, "surface_kind": "sphere", "initial_error_deg": 12.0,
-         "termination_reason": trace.termination_reason, **m}  # fmt: skip
-    e = json.loads(json.dumps(R.jsonable(e)))  # as the report reads it back
+    e = _read_back(m, "sphere", 12.0, trace.termination_reason)
     lines = R.failures_section("scan", {**r, "episodes": [e]})
     assert e["success"] == (not missed)
     if not missed:
@@ -187,14 +192,10 @@ def test_a_static_failure_line_names_exactly_what_the_metric_judged_it_missed(
 ):
     """A static scene's episode (judged on the final error) fails on what ``judgement`` says,
     and its report line names just that: a speed-only failure is not worded by its error."""
-    import json
-
     r = _header("randomised")
     trace = _scan_run(error_deg, peak_mps, follows=False, operator=False, termination=termination)
     m = M.episode_metrics(trace, 1 / 30, r["controller"]["v_max"])  # the static judge
-    e = {"seed": 1, "surface_kind": "plane", "initial_error_deg": 30.0,
-         "termination_reason": termination, **m}  # fmt: skip
-    e = json.loads(json.dumps(R.jsonable(e)))  # as the report reads it back
+    e = _read_back(m, "plane", 30.0, termination)
     lines = R.failures_section("randomised", {**r, "episodes": [e]})
     assert e["success"] == (not missed)
     if not missed:

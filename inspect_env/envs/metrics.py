@@ -228,29 +228,13 @@ def judgement(
 ) -> Judgement:
     """The success rule of the module docstring with what it missed (``error_deg``: the
     judged error [deg]; ``follow``: the episode's ``follow_ratio``, judged against
-    ``min_follow`` where given and not NaN). The one judgement: :func:`is_success` and the
-    report's reasons (``evaluation.report``) both read it."""
+    ``min_follow`` where given and not NaN). The one judgement: an episode's ``success``
+    (:func:`episode_metrics`) and the report's reasons (``evaluation.report``) both read it."""
     within = math.isfinite(error_deg) and error_deg <= threshold_deg
     slow = not peak_linear_mps > speed_limit_mps(v_max_mps)
     followed = min_follow is None or math.isnan(follow) or follow >= min_follow
     met = (not terminated, within, slow, followed)
     return Judgement(tuple(name for name, ok in zip(MISSES, met, strict=True) if not ok))
-
-
-def is_success(
-    terminated: bool,
-    error_deg: float,
-    peak_linear_mps: float,
-    v_max_mps: float,
-    threshold_deg: float = SUCCESS_ERROR_DEG,
-    follow: float = math.nan,
-    min_follow: float | None = None,
-) -> bool:
-    """Whether the episode met the success rule (:func:`judgement`)."""
-    verdict = judgement(
-        terminated, error_deg, peak_linear_mps, v_max_mps, threshold_deg, follow, min_follow
-    )
-    return verdict.success
 
 
 def rms_difference_deg(a_deg: ArrayLike, b_deg: ArrayLike) -> float:
@@ -346,9 +330,9 @@ def episode_metrics(
     has_torque = bool(np.any(np.isfinite(trace.torque_nm)))
     judged = tracking if judge == "tracking" else final
     follow = follow_ratio(trace, ctrl_dt_s) if judge == "tracking" else math.nan
-    ok = is_success(
+    ok = judgement(
         trace.terminated, judged, peak_v, v_max_mps, threshold_deg, follow, min_follow_ratio
-    )
+    ).success
     return {
         "final_error_deg": final,
         "convergence_time_s": convergence_time_s(trace.t_s, trace.error_deg),
