@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import os
 import sys
 import warnings
@@ -266,8 +265,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         require_minari()
         if args.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
-        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-            raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
+        from inspect_env.envs.cli_options import check_duration
+
+        check_duration(args.duration)
         if args.dir is not None:
             os.environ["MINARI_DATASETS_PATH"] = str(args.dir.resolve())
         from inspect_env.training.policies import resolve_policy

@@ -57,6 +57,7 @@ from inspect_env.envs.cli_options import (
     add_depth_obs_argument,
     add_env_options,
     add_part_arguments,
+    check_duration,
 )
 from inspect_env.envs.env import InspectSurfaceEnv
 from inspect_env.envs.rollout import rollout
@@ -322,8 +323,7 @@ def _validate(args: argparse.Namespace) -> tuple[list[Scenario], dict[str, Any],
     scenarios = with_parts(scenarios, args)
     if args.episodes is not None and args.episodes < 1:
         raise InspectEnvError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise InspectEnvError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    check_duration(args.duration)
     last = args.seed + max(args.episodes or sc.default_episodes for sc in scenarios) - 1
     if args.seed < 0 or last > SEED_MAX:
         raise InspectEnvError(

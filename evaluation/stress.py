@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from inspect_env.core.errors import ConfigError, InspectEnvError
+from inspect_env.envs.cli_options import check_duration
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep as S
 
@@ -304,8 +305,7 @@ def spec_of(args: argparse.Namespace, argv: Sequence[str]) -> StressSpec:
     if args.estimator != "raw" or args.raycast != "mujoco":
         raise ConfigError("--stress runs the default estimator and ray cast (drop --estimator, "
                           "--raycast)")  # fmt: skip
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    check_duration(args.duration)
     if args.policy:
         policies = list(dict.fromkeys(args.policy))
         for p in policies:  # refuses a policy that cannot run (no image with the surrogate)

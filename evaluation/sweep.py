@@ -50,7 +50,11 @@ import numpy as np
 from inspect_env.core.errors import ConfigError, InspectEnvError
 from inspect_env.envs import metrics as M
 from inspect_env.envs.calibration_file import calibration_record, resolve_calibration
-from inspect_env.envs.cli_options import add_depth_obs_argument, add_part_arguments
+from inspect_env.envs.cli_options import (
+    add_depth_obs_argument,
+    add_part_arguments,
+    check_duration,
+)
 from inspect_env.evaluation import parallel as P
 from inspect_env.evaluation import sweep_params as SP
 from inspect_env.evaluation.sweep_store import Appender, open_store
@@ -432,8 +436,7 @@ def _spec(args: argparse.Namespace) -> SweepSpec:
     if args.episodes < 1 or args.samples < 1:
         raise ConfigError(f"--episodes and --samples must be >= 1, got {args.episodes}, "
                           f"{args.samples}")  # fmt: skip
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise ConfigError(f"--duration must be a number of seconds > 0, got {args.duration}")
+    check_duration(args.duration)
     cal = calibration_record(resolve_calibration(args.calibration))
     policy = resolve_policy(args.policy)
     image, policy_env = policy.episode_env(False, args.depth_obs, args.perception)

@@ -19,10 +19,12 @@ out of its declared range is refused by argparse with the range (exit 2, before 
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Mapping
 from typing import Any
 
 from inspect_env.core.config import Option
+from inspect_env.core.errors import ConfigError
 from inspect_env.envs.config import declared_field, declared_option
 
 _NO_DEFAULT = object()
@@ -111,6 +113,13 @@ def env_overrides(args: argparse.Namespace, *names: str) -> dict[str, Any]:
         value = getattr(args, dest_of(name))
         out[name] = tuple(value) if isinstance(value, list) else value
     return out
+
+
+def check_duration(duration_s: float | None) -> None:
+    """``--duration`` of the commands that run episodes: None (the scenario's own) or a finite
+    number of seconds > 0, else ``ConfigError``."""
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise ConfigError(f"--duration must be a number of seconds > 0, got {duration_s}")
 
 
 def add_depth_obs_argument(p: argparse.ArgumentParser) -> None:
