@@ -294,6 +294,13 @@ class AdmittanceController:
         """The sphere's angular velocity ``w`` [rad/s], camera frame (a copy)."""
         return np.array(self._w)
 
+    @omega_cam.setter
+    def omega_cam(self, w: ArrayLike) -> None:
+        """Set the sphere's angular velocity [rad/s], camera frame: the law resumed from a
+        motion another policy made (the DAgger teacher, ``training.dagger``)."""
+        x, y, z = (float(v) for v in np.asarray(w, dtype=float).reshape(3))
+        self._w = (x, y, z)
+
     @property
     def v_op_cam(self) -> NDArray[np.float64]:
         """The operator part of the sphere's linear velocity ``v_op`` [m/s], camera frame."""

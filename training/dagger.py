@@ -72,7 +72,7 @@ def teacher_label(teacher: AdmittancePolicy | None, obs: dict, info: dict, io: P
         error = truth_observation(obs, info)["error_cam"][:2]
         return np.clip(error / (TAU_S * io.w_max_radps), -1.0, 1.0).astype(np.float32)
     executed = np.asarray(obs["prev_action"], dtype=float).reshape(6)[3:6]
-    teacher.controller._w = tuple(float(w) for w in executed * ACTION_ANGULAR_SCALE_RADPS)
+    teacher.controller.omega_cam = executed * ACTION_ANGULAR_SCALE_RADPS
     env_action = teacher.act(truth_observation(obs, info))
     return label_of(env_action, io)[3:5].astype(np.float32)
 
