@@ -35,11 +35,9 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
-import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +49,7 @@ from inspect_env.controllers.reference_1dof import simulate_1dof
 from inspect_env.core.cli_help import HelpFormatter
 from inspect_env.core.errors import InspectEnvError
 from inspect_env.core.provenance import Provenance
+from inspect_env.core.tasks import Terminated, terminate_as_interrupt
 from inspect_env.envs import metrics as M
 from inspect_env.envs.calibration_file import resolve_calibration
 from inspect_env.envs.cli_options import (
@@ -425,27 +424,6 @@ def run_policy(
         plots.write_all(out, {n: outcome.done[n] for n in names if n in outcome.done})
     R.finish(out, names, names, outcome.provenance)
     return EXIT_FAILED if outcome.failures else 0
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (``timeout``, a scheduler, ``kill``), raised where Ctrl-C would be, so a
-    terminated run ends as an interrupted one: the partial report, one line, exit 143."""
-
-
-def terminate_as_interrupt() -> Callable[[], None]:
-    """Make SIGTERM raise :class:`Terminated` in the main thread; returns the undo."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None  # signals are the main thread's; nothing to install
-
-    def on_term(signum: int, frame: Any) -> None:
-        raise Terminated
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-
-    def undo() -> None:
-        signal.signal(signal.SIGTERM, previous)
-
-    return undo
 
 
 def main(argv: Sequence[str] | None = None) -> int:

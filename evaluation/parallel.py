@@ -378,7 +378,7 @@ def run_eval(
     interrupted = None
     try:
         run_episodes(backend, tasks, on_result, on_failure)
-    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM through harness.terminate_as_interrupt
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM through core.tasks.terminate_as_interrupt
         interrupted = exc
     finally:
         bar.close()

@@ -341,7 +341,8 @@ def main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     import sys
 
     from inspect_env.core.provenance import Provenance
-    from inspect_env.evaluation.harness import EXIT_BAD_INPUT, EXIT_FAILED, terminate_as_interrupt
+    from inspect_env.core.tasks import terminate_as_interrupt
+    from inspect_env.evaluation.harness import EXIT_BAD_INPUT, EXIT_FAILED
 
     try:
         spec = spec_of(args, argv)

@@ -482,7 +482,7 @@ def record_provenance(out: Path, prov: dict) -> list[dict]:
 def interrupted(exc: KeyboardInterrupt, out: Path) -> int:
     """The line and exit code of a run stopped by Ctrl-C or SIGTERM whose finished episodes
     are kept in ``out`` for a resume."""
-    from inspect_env.evaluation.harness import Terminated
+    from inspect_env.core.tasks import Terminated
 
     why = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
     print(f"\n{why}: run the same command to resume {out}", file=sys.stderr)
@@ -493,7 +493,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``inspect-env sweep``; exit codes as ``inspect-env eval`` (SIGTERM ends
     it like Ctrl-C: the episodes so far are kept for a resume, exit 143)."""
     from inspect_env.core.provenance import Provenance, summary_lines
-    from inspect_env.evaluation.harness import terminate_as_interrupt
+    from inspect_env.core.tasks import terminate_as_interrupt
 
     argv = list(sys.argv[1:] if argv is None else argv)
     try:

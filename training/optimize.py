@@ -48,15 +48,14 @@ import csv
 import json
 import math
 import os
-import signal
 import socket
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from inspect_env.core.errors import ConfigError
+from inspect_env.core.tasks import terminate_as_interrupt
 from inspect_env.training import zoo
 
 SAMPLERS = ("tpe", "random")
@@ -537,7 +536,7 @@ def run(args, hp, argv, base, baseline, opened: tuple[Any, str], address: str | 
         flush=True,
     )
     search = Search(args, study, base, baseline, argv, io_config(hp).action_size)
-    previous = _terminate_as_interrupt()
+    undo = terminate_as_interrupt()  # SIGTERM as Ctrl-C: the running trials marked failed
     try:
         if address is None:
             search.run_local()
@@ -556,23 +555,8 @@ def run(args, hp, argv, base, baseline, opened: tuple[Any, str], address: str | 
         search.fail_running("the search stopped")
         raise
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        undo()
     summary(study, args, where)
     for line in search.failures:
         print(f"inspect-env train: error: {line}", file=sys.stderr)
     return 1 if search.failures else 0
-
-
-def _terminate_as_interrupt() -> Callable | int | None:
-    """SIGTERM raises KeyboardInterrupt while the search runs (so its running trials are marked
-    failed); the previous handler, None off the main thread."""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    return signal.signal(signal.SIGTERM, handler)
