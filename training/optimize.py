@@ -436,7 +436,7 @@ class Search:
 
     def run_ray(self, address: str) -> None:
         from inspect_env.core import ray_backend
-        from inspect_env.training.train_zoo import train_seed_task
+        from inspect_env.training.train_zoo import train_seed_task, write_seed_files
 
         width = min(self.args.n_trials, ray_backend.cluster_cpus())
         print(
@@ -455,10 +455,7 @@ class Search:
             return out
 
         def on_result(number: int, files: dict[str, bytes]) -> None:
-            folder = self.args.out / f"trial_{number}" / f"seed{self.seed}"
-            for rel, data in files.items():
-                (folder / rel).parent.mkdir(parents=True, exist_ok=True)
-                (folder / rel).write_bytes(data)
+            write_seed_files(self.args.out / f"trial_{number}" / f"seed{self.seed}", files)
             self.tell(number, started[number])
 
         def on_failure(number: int, failure: Any) -> None:

@@ -549,6 +549,14 @@ def train_seed_task(task: tuple[Any, ...]) -> dict[str, bytes]:
         }
 
 
+def write_seed_files(folder: Path, files: dict[str, bytes]) -> None:
+    """Write what :func:`train_seed_task` returned (paths relative to the seed folder) into
+    ``folder``, as a local run leaves them."""
+    for rel, data in files.items():
+        (folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        (folder / rel).write_bytes(data)
+
+
 def train_on_ray(args, hp, raw_hp, argv, baseline, address: str) -> tuple[list[Path], list[str]]:
     """Every ``--seed`` as a Ray task (:func:`train_seed_task`, on the cluster ``connect`` has
     joined); each seed's files are written to ``args.out/seed<S>/`` as it finishes. Returns the
@@ -561,9 +569,7 @@ def train_on_ray(args, hp, raw_hp, argv, baseline, address: str) -> tuple[list[P
 
     def on_result(seed: int, files: dict[str, bytes]) -> None:
         folder = args.out / f"seed{seed}"
-        for rel, data in files.items():
-            (folder / rel).parent.mkdir(parents=True, exist_ok=True)
-            (folder / rel).write_bytes(data)
+        write_seed_files(folder, files)
         path = folder / f"{args.name}.zip"
         print(f"saved {path} and {path.with_suffix('.json')}", flush=True)
         done[seed] = folder
